@@ -1,0 +1,217 @@
+//! Internal model control with optional hysteresis and creep compensation: NR-IMC
+//! (Fig. 5(b)), plain IMC, and inverse feedforward are this one structure with blocks
+//! switched on or off.
+//!
+//! One tick (PAPER-NOTES, "One tick, in order"):
+//! 1. `o = y` (or `o = y − Ĉr·u` with the literal Eq. 6 structure);
+//! 2. `e = o − ŷ`, with `ŷ = D̂·us` the internal model's output for this tick;
+//! 3. `us = κ·(yr − e)` with `κ = W/D̂` (Eq. 12) or `κ = W` (Eq. 17);
+//! 4. creep compensation `v = us − Ĉr·u_prev` (structure `input`);
+//! 5. `u = P̂⁻¹[v]` (Eq. 5);
+//! then the worker clamps u, and `commit(u_applied)` feeds the models with what was really
+//! applied: `v_eff = P̂[u_applied]`, the inverse steps with `v_eff` (so it stays the exact
+//! inverse of the applied history), the model D̂ steps with the matching `us_eff`.
+
+use crate::error::{positive, Error};
+use crate::hysteresis::{PiModel, PiOperator};
+use crate::lti::{Discretisation, Filter, TransferFunction};
+use serde::Serialize;
+
+/// Where the creep estimate `Ĉr·u` enters (PAPER-NOTES, "the three structures").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CreepCompensation {
+    /// `u = P̂⁻¹[us − Ĉr·u_prev]`: cancels creep before it happens (default).
+    Input,
+    /// Eq. 6 literally: the IMC regulates `o = y − Ĉr·u`; the modelled creep stays in y.
+    Output,
+    /// No compensation: creep is left to the IMC's disturbance rejection `(1 − W)`.
+    None,
+}
+
+/// Which feedback controller the invertibility test chose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KappaChoice {
+    /// `κ = W/D̂` (Eq. 12): D̂ is minimum phase and biproper.
+    WOverDhat,
+    /// `κ = W/D̂(0) = W` (Eq. 17): D̂ is not invertible.
+    W,
+}
+
+/// What an IMC-family controller is made of.
+#[derive(Debug, Clone)]
+pub struct ImcDesign {
+    /// Settling time tr of the gabarit `W = 1/(1 + (tr/3)s)` (Eq. 13), s. None: no
+    /// feedback (inverse feedforward).
+    pub tr_s: Option<f64>,
+    /// D̂, normalised (D̂(0) = 1).
+    pub dynamics: TransferFunction,
+    /// P̂, whose exact inverse compensates hysteresis; None: a linear gain instead.
+    pub hysteresis: Option<PiModel>,
+    /// Linear gain (µm/V) used when `hysteresis` is None.
+    pub linear_gain_um_per_v: f64,
+    /// Ĉr and where it enters; None: no creep model.
+    pub creep: Option<(TransferFunction, CreepCompensation)>,
+    /// Sample rate, Hz.
+    pub sample_rate_hz: f64,
+    /// Optional pre-warping for the Tustin discretisation, Hz.
+    pub prewarp_hz: Option<f64>,
+}
+
+/// The gabarit W(s) = 1/(1 + (tr/3) s) of Eq. 13.
+pub fn gabarit(tr_s: f64) -> Result<TransferFunction, Error> {
+    TransferFunction::first_order_lowpass(positive(tr_s, "tr_s")? / 3.0)
+}
+
+impl ImcDesign {
+    /// κ and which form was chosen (Eq. 12 when D̂ is invertible, Eq. 17 otherwise).
+    pub fn kappa(&self, tr_s: f64) -> Result<(TransferFunction, KappaChoice), Error> {
+        let w = gabarit(tr_s)?;
+        if self.dynamics.is_invertible() {
+            Ok((w.mul(&self.dynamics.inverse()), KappaChoice::WOverDhat))
+        } else {
+            Ok((w, KappaChoice::W))
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Feedback {
+    kappa: Filter,
+    model: Filter,
+    y_hat: f64,
+}
+
+#[derive(Debug, Clone)]
+enum Hysteresis {
+    Inverse { inv: PiOperator, fwd: PiOperator },
+    Linear { gain: f64 },
+}
+
+/// An IMC-family controller with its state.
+#[derive(Debug, Clone)]
+pub struct Imc {
+    feedback: Option<Feedback>,
+    hysteresis: Hysteresis,
+    creep: Option<(Filter, CreepCompensation)>,
+    c_hat: f64,
+    v: f64,
+    choice: Option<KappaChoice>,
+}
+
+impl Imc {
+    /// Build and discretise (off the realtime thread).
+    pub fn new(design: &ImcDesign) -> Result<Self, Error> {
+        let d = Discretisation {
+            sample_rate_hz: design.sample_rate_hz,
+            prewarp_hz: design.prewarp_hz,
+        };
+        let (feedback, choice) = match design.tr_s {
+            Some(tr) => {
+                let (k, choice) = design.kappa(tr)?;
+                let fb = Feedback {
+                    kappa: Filter::new(&k, d)?,
+                    model: Filter::new(&design.dynamics, d)?,
+                    y_hat: 0.0,
+                };
+                (Some(fb), Some(choice))
+            }
+            None => (None, None),
+        };
+        let hysteresis = match &design.hysteresis {
+            Some(p) => Hysteresis::Inverse {
+                inv: p.inverse()?.operator(),
+                fwd: p.operator(),
+            },
+            None => Hysteresis::Linear {
+                gain: positive(design.linear_gain_um_per_v, "linear_gain_um_per_v")?,
+            },
+        };
+        let creep = match &design.creep {
+            Some((tf, s)) => Some((
+                Filter::new(tf, Discretisation::tustin(design.sample_rate_hz))?,
+                *s,
+            )),
+            None => None,
+        };
+        Ok(Self {
+            feedback,
+            hysteresis,
+            creep,
+            c_hat: 0.0,
+            v: 0.0,
+            choice,
+        })
+    }
+
+    /// Which κ the invertibility test chose (None without feedback).
+    pub fn kappa_choice(&self) -> Option<KappaChoice> {
+        self.choice
+    }
+
+    /// Steps 1–5 of the tick: the command voltage.
+    #[inline]
+    pub fn compute(&mut self, yr: f64, y: f64) -> f64 {
+        let structure = self.creep.as_ref().map(|c| c.1);
+        let us = match &mut self.feedback {
+            Some(fb) => {
+                let o = if structure == Some(CreepCompensation::Output) {
+                    y - self.c_hat
+                } else {
+                    y
+                };
+                fb.kappa.step(yr - (o - fb.y_hat))
+            }
+            None => yr,
+        };
+        self.v = if structure == Some(CreepCompensation::Input) {
+            us - self.c_hat
+        } else {
+            us
+        };
+        match &self.hysteresis {
+            Hysteresis::Inverse { inv, .. } => inv.peek(self.v),
+            Hysteresis::Linear { gain } => self.v / gain,
+        }
+    }
+
+    /// Feed the models with the voltage really applied.
+    #[inline]
+    pub fn commit(&mut self, u_applied_v: f64) {
+        let v_eff = match &mut self.hysteresis {
+            Hysteresis::Inverse { inv, fwd } => {
+                let v_eff = fwd.step(u_applied_v);
+                inv.step(v_eff);
+                v_eff
+            }
+            Hysteresis::Linear { gain } => u_applied_v * *gain,
+        };
+        let input = self.creep.as_ref().map(|c| c.1) == Some(CreepCompensation::Input);
+        let us_eff = if input { v_eff + self.c_hat } else { v_eff };
+        if let Some(fb) = &mut self.feedback {
+            fb.y_hat = fb.model.step(us_eff);
+        }
+        if let Some((cr, _)) = &mut self.creep {
+            self.c_hat = cr.step(u_applied_v);
+        }
+    }
+
+    /// Back to the zero initial state.
+    pub fn reset(&mut self) {
+        if let Some(fb) = &mut self.feedback {
+            fb.kappa.reset();
+            fb.model.reset();
+            fb.y_hat = 0.0;
+        }
+        if let Hysteresis::Inverse { inv, fwd } = &mut self.hysteresis {
+            inv.reset();
+            fwd.reset();
+        }
+        if let Some((cr, _)) = &mut self.creep {
+            cr.reset();
+        }
+        self.c_hat = 0.0;
+        self.v = 0.0;
+    }
+}

@@ -1,0 +1,333 @@
+//! Prandtl-Ishlinskii operator (Eq. 2), the paper's (α, β, γ, J) family and the exact
+//! analytic inverse (Eq. 5, Al Janaideh & Krejčí).
+
+use super::play::play;
+use crate::error::{finite, positive, Error};
+use serde::Serialize;
+
+/// The paper's identification parametrisation: `ρ_j = α·j`, `g_j = β·exp(−γ·ρ_j)`,
+/// j = 0..J−1 (so ρ_0 = 0, a pure gain term; PAPER-NOTES "Decision").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PiFamily {
+    /// Threshold spacing α (V).
+    pub alpha_v: f64,
+    /// Weight scale β (µm/V).
+    pub beta: f64,
+    /// Weight decay γ (1/V).
+    pub gamma_per_v: f64,
+    /// Number of play operators J.
+    pub operators: usize,
+}
+
+/// A Prandtl-Ishlinskii model: thresholds `r_j` (ascending, `r_0 = 0` for invertibility)
+/// and weights `g_j`. Output `P[u] = Σ_j g_j · Q_{r_j}[u]` (Eq. 2), zero initial state.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PiModel {
+    thresholds: Vec<f64>,
+    weights: Vec<f64>,
+}
+
+impl PiModel {
+    /// A model from any thresholds and weights. Thresholds must be finite, non-negative and
+    /// strictly ascending; weights finite, with every partial sum `Σ_{i≤j} g_i > 0` so that the
+    /// loading curve is strictly increasing (true for any positive weights).
+    pub fn new(thresholds: Vec<f64>, weights: Vec<f64>) -> Result<Self, Error> {
+        if thresholds.is_empty() {
+            return Err(Error::OutOfRange("thresholds (empty)"));
+        }
+        if thresholds.len() != weights.len() {
+            return Err(Error::Length("thresholds and weights"));
+        }
+        let mut partial = 0.0;
+        for (j, (&r, &g)) in thresholds.iter().zip(&weights).enumerate() {
+            finite(r, "thresholds")?;
+            finite(g, "weights")?;
+            if r < 0.0 || (j > 0 && r <= thresholds[j - 1]) {
+                return Err(Error::OutOfRange("thresholds (must be ascending, >= 0)"));
+            }
+            partial += g;
+            if partial <= 0.0 {
+                return Err(Error::OutOfRange("weights (partial sums must be > 0)"));
+            }
+        }
+        Ok(Self {
+            thresholds,
+            weights,
+        })
+    }
+
+    /// The paper's family (Eq. 2 with ρ_j = αj, g_j = βe^{−γρ_j}).
+    pub fn from_family(f: PiFamily) -> Result<Self, Error> {
+        positive(f.alpha_v, "alpha_v")?;
+        positive(f.beta, "beta")?;
+        positive(f.gamma_per_v, "gamma_per_v")?;
+        if f.operators == 0 || f.operators > 1000 {
+            return Err(Error::OutOfRange("operators"));
+        }
+        let thresholds: Vec<f64> = (0..f.operators).map(|j| f.alpha_v * j as f64).collect();
+        let weights = thresholds
+            .iter()
+            .map(|r| f.beta * (-f.gamma_per_v * r).exp())
+            .collect();
+        Self::new(thresholds, weights)
+    }
+
+    /// The thresholds `r_j`.
+    pub fn thresholds(&self) -> &[f64] {
+        &self.thresholds
+    }
+
+    /// The weights `g_j`.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// The initial loading curve `φ(u) = Σ g_j max(u − r_j, 0)` for u ≥ 0, odd for u < 0:
+    /// the output from the zero state for a monotone input from 0 to u.
+    pub fn loading_curve(&self, u: f64) -> f64 {
+        let a = u.abs();
+        let s: f64 = self
+            .thresholds
+            .iter()
+            .zip(&self.weights)
+            .map(|(r, g)| g * (a - r).max(0.0))
+            .sum();
+        s.copysign(u)
+    }
+
+    /// The exact inverse (Eq. 5): thresholds `z_j = Σ_{i≤j} g_i (r_j − r_i) = φ(r_j)`,
+    /// weights `q_0 = 1/g_0`, `q_j = −g_j / ((Σ_{i≤j} g_i)(Σ_{i≤j−1} g_i))`.
+    /// Needs `r_0 = 0` (otherwise φ is flat near 0 and has no inverse).
+    pub fn inverse(&self) -> Result<Self, Error> {
+        if self.thresholds[0] != 0.0 {
+            return Err(Error::Unrealisable(
+                "the first PI threshold must be 0 for the exact inverse to exist",
+            ));
+        }
+        let n = self.thresholds.len();
+        let mut z = Vec::with_capacity(n);
+        let mut q = Vec::with_capacity(n);
+        let mut sum_prev = 0.0;
+        for j in 0..n {
+            let sum_j = sum_prev + self.weights[j];
+            z.push(self.loading_curve(self.thresholds[j]));
+            q.push(if j == 0 {
+                1.0 / self.weights[0]
+            } else {
+                -self.weights[j] / (sum_j * sum_prev)
+            });
+            sum_prev = sum_j;
+        }
+        Self::new(z, q)
+    }
+
+    /// Scale every weight by `factor` (> 0): the same loop shape, `factor` times taller.
+    pub fn scaled(&self, factor: f64) -> Result<Self, Error> {
+        positive(factor, "factor")?;
+        Self::new(
+            self.thresholds.clone(),
+            self.weights.iter().map(|g| g * factor).collect(),
+        )
+    }
+
+    /// A runtime operator with zero initial state.
+    pub fn operator(&self) -> PiOperator {
+        PiOperator {
+            thresholds: self.thresholds.clone(),
+            weights: self.weights.clone(),
+            state: vec![0.0; self.thresholds.len()],
+        }
+    }
+}
+
+/// A PI operator with its play states: the per-tick object.
+///
+/// Thread and timing contract: `step` and `peek` are called from the realtime worker once per
+/// tick; they never allocate, lock or fail (J multiply-adds and 2J comparisons).
+#[derive(Debug, Clone)]
+pub struct PiOperator {
+    thresholds: Vec<f64>,
+    weights: Vec<f64>,
+    state: Vec<f64>,
+}
+
+impl PiOperator {
+    /// Advance every play operator with input `u` and return `Σ g_j w_j`.
+    #[inline]
+    pub fn step(&mut self, u: f64) -> f64 {
+        let mut out = 0.0;
+        for ((w, &r), &g) in self
+            .state
+            .iter_mut()
+            .zip(&self.thresholds)
+            .zip(&self.weights)
+        {
+            *w = play(u, r, *w);
+            out += g * *w;
+        }
+        out
+    }
+
+    /// The output `step(u)` would give, without changing the state.
+    #[inline]
+    pub fn peek(&self, u: f64) -> f64 {
+        let mut out = 0.0;
+        for ((&w, &r), &g) in self.state.iter().zip(&self.thresholds).zip(&self.weights) {
+            out += g * play(u, r, w);
+        }
+        out
+    }
+
+    /// The current output `Σ g_j w_j` (no input applied).
+    pub fn output(&self) -> f64 {
+        self.state
+            .iter()
+            .zip(&self.weights)
+            .map(|(w, g)| w * g)
+            .sum()
+    }
+
+    /// Back to the zero initial state.
+    pub fn reset(&mut self) {
+        self.state.iter_mut().for_each(|w| *w = 0.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn paper_like() -> PiModel {
+        PiModel::from_family(PiFamily {
+            alpha_v: 1.0,
+            beta: 1.3,
+            gamma_per_v: 0.25,
+            operators: 10,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn inverse_thresholds_are_the_loading_curve_at_the_thresholds() {
+        let p = paper_like();
+        let inv = p.inverse().unwrap();
+        for (z, r) in inv.thresholds().iter().zip(p.thresholds()) {
+            assert!((z - p.loading_curve(*r)).abs() < 1e-12);
+        }
+        // The inverse of the inverse is the original model.
+        let back = inv.inverse().unwrap();
+        for (a, b) in back.weights().iter().zip(p.weights()) {
+            assert!((a - b).abs() < 1e-12 * b.abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn loading_curve_is_the_response_to_a_monotone_input() {
+        let p = paper_like();
+        let mut op = p.operator();
+        for k in 0..=1000 {
+            let u = k as f64 * 0.01;
+            let y = op.step(u);
+            assert!((y - p.loading_curve(u)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn nonzero_first_threshold_has_no_inverse() {
+        let p = PiModel::new(vec![0.5, 1.0], vec![1.0, 1.0]).unwrap();
+        assert!(matches!(p.inverse(), Err(Error::Unrealisable(_))));
+    }
+
+    #[test]
+    fn bad_parameters_are_named() {
+        assert_eq!(
+            PiModel::new(vec![0.0, f64::NAN], vec![1.0, 1.0]),
+            Err(Error::NonFinite("thresholds"))
+        );
+        assert!(matches!(
+            PiModel::new(vec![0.0, 1.0], vec![1.0]),
+            Err(Error::Length(_))
+        ));
+        assert!(matches!(
+            PiModel::new(vec![0.0, 1.0], vec![1.0, -2.0]),
+            Err(Error::OutOfRange(_))
+        ));
+    }
+
+    fn model_strategy() -> impl Strategy<Value = PiModel> {
+        (1usize..16, 0.05f64..2.0, 0.1f64..5.0, 0.0f64..2.0).prop_flat_map(|(n, a, b, g)| {
+            prop::collection::vec(0.0f64..1.0, n).prop_map(move |jitter| {
+                // Random positive weights on random ascending thresholds from 0.
+                let thresholds: Vec<f64> = (0..n).map(|j| a * j as f64).collect();
+                let weights = jitter
+                    .iter()
+                    .enumerate()
+                    .map(|(j, x)| b * (-g * a * j as f64).exp() * (0.2 + x))
+                    .collect();
+                PiModel::new(thresholds, weights).unwrap()
+            })
+        })
+    }
+
+    proptest! {
+        /// Eq. 5 is exact: P[P⁻¹[v]] = v for every input sequence, from the zero state.
+        #[test]
+        fn inverse_is_exact(p in model_strategy(), v in prop::collection::vec(-40.0f64..40.0, 1..300)) {
+            let mut fwd = p.operator();
+            let mut inv = p.inverse().unwrap().operator();
+            for &x in &v {
+                let y = fwd.step(inv.step(x));
+                prop_assert!((y - x).abs() <= 1e-9 * (1.0 + x.abs()), "{} vs {}", y, x);
+            }
+        }
+
+        /// And the other way round: P⁻¹[P[u]] = u.
+        #[test]
+        fn inverse_is_exact_on_the_left(p in model_strategy(), u in prop::collection::vec(-20.0f64..20.0, 1..300)) {
+            let mut fwd = p.operator();
+            let mut inv = p.inverse().unwrap().operator();
+            for &x in &u {
+                let y = inv.step(fwd.step(x));
+                prop_assert!((y - x).abs() <= 1e-9 * (1.0 + x.abs()));
+            }
+        }
+
+        /// Rate independence: inserting intermediate points on monotone stretches
+        /// (a slower input through the same values) does not change the output at the
+        /// original points.
+        #[test]
+        fn rate_independent(p in model_strategy(), u in prop::collection::vec(-10.0f64..10.0, 2..100), sub in 2usize..8) {
+            let mut fast = p.operator();
+            let mut slow = p.operator();
+            let mut prev = 0.0;
+            for &x in &u {
+                let y_fast = fast.step(x);
+                let mut y_slow = 0.0;
+                for k in 1..=sub {
+                    y_slow = slow.step(prev + (x - prev) * k as f64 / sub as f64);
+                }
+                prop_assert!((y_fast - y_slow).abs() <= 1e-9 * (1.0 + y_fast.abs()));
+                prev = x;
+            }
+        }
+
+        /// The loading curve is monotone increasing (positive weights).
+        #[test]
+        fn loading_curve_monotone(p in model_strategy(), a in -30.0f64..30.0, d in 1e-6f64..5.0) {
+            prop_assert!(p.loading_curve(a + d) > p.loading_curve(a));
+        }
+
+        /// peek predicts step and leaves the state alone.
+        #[test]
+        fn peek_predicts_step(p in model_strategy(), u in prop::collection::vec(-10.0f64..10.0, 1..50)) {
+            let mut op = p.operator();
+            for &x in &u {
+                let before = op.output();
+                let predicted = op.peek(x);
+                prop_assert_eq!(op.output(), before);
+                prop_assert_eq!(op.step(x), predicted);
+            }
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! The creep-Hammerstein plant (Eq. 1): `y = D[P[u]] + Cr[u]`, with a sensor (bandwidth,
+//! quantisation, seeded noise) and a DAC (resolution, range) around it.
+
+use crate::error::{finite, positive, Error};
+use crate::hysteresis::{PiModel, PiOperator};
+use crate::lti::{Discretisation, Filter, TransferFunction};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::Serialize;
+
+/// The displacement sensor between the cantilever and the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SensorModel {
+    /// First-order bandwidth (Hz); None: ideal.
+    pub bandwidth_hz: Option<f64>,
+    /// Resolution (µm); 0: none.
+    pub quantum_um: f64,
+    /// Gaussian noise, RMS (µm); 0: none.
+    pub noise_rms_um: f64,
+}
+
+/// The DAC and amplifier in front of the actuator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DacModel {
+    /// Resolution in bits over `[min_v, max_v]`; None: ideal.
+    pub bits: Option<u32>,
+    /// Lowest voltage the amplifier can produce (V).
+    pub min_v: f64,
+    /// Highest voltage (V).
+    pub max_v: f64,
+}
+
+/// Everything that defines a simulated creep-Hammerstein plant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantModel {
+    /// Hysteresis P (Eq. 2), µm from V.
+    pub hysteresis: PiModel,
+    /// Mechanical dynamics D (Eq. 3 shape), D(0) = 1.
+    pub dynamics: TransferFunction,
+    /// Pre-warping frequency used to discretise D (Hz); None: plain Tustin.
+    pub dynamics_prewarp_hz: Option<f64>,
+    /// Creep Cr (Eq. 4 shape), µm/V.
+    pub creep: TransferFunction,
+    /// The sensor.
+    pub sensor: SensorModel,
+    /// The DAC.
+    pub dac: DacModel,
+}
+
+/// A running plant: the per-tick object.
+///
+/// Thread and timing contract: built off the realtime thread; `read` and `write` are called
+/// once per tick by the worker (read y, compute, write u), never allocate or fail.
+/// `write(u)` holds `u` for one period and produces the measurement read at the next tick,
+/// so the loop has the one-sample delay of real hardware.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    hysteresis: PiOperator,
+    dynamics: Filter,
+    creep: Filter,
+    sensor_lpf: Option<Filter>,
+    quantum_um: f64,
+    noise_rms_um: f64,
+    dac_lsb_v: f64,
+    dac_min_v: f64,
+    dac_max_v: f64,
+    rng: Xoshiro256PlusPlus,
+    y_true_um: f64,
+    y_meas_um: f64,
+}
+
+impl Plant {
+    /// A plant at rest, sampled at `sample_rate_hz`, noise seeded by `seed`.
+    pub fn new(model: &PlantModel, sample_rate_hz: f64, seed: u64) -> Result<Self, Error> {
+        positive(sample_rate_hz, "sample_rate_hz")?;
+        let d = Discretisation {
+            sample_rate_hz,
+            prewarp_hz: model.dynamics_prewarp_hz,
+        };
+        let sensor_lpf = match model.sensor.bandwidth_hz {
+            Some(bw) => {
+                let tau = 1.0 / (2.0 * std::f64::consts::PI * positive(bw, "sensor.bandwidth_hz")?);
+                let tf = TransferFunction::first_order_lowpass(tau)?;
+                Some(Filter::new(&tf, Discretisation::tustin(sample_rate_hz))?)
+            }
+            None => None,
+        };
+        let (min_v, max_v) = (
+            finite(model.dac.min_v, "dac.min_v")?,
+            finite(model.dac.max_v, "dac.max_v")?,
+        );
+        if min_v >= max_v {
+            return Err(Error::OutOfRange("dac range (min_v must be below max_v)"));
+        }
+        let dac_lsb_v = match model.dac.bits {
+            Some(b) if (1..=32).contains(&b) => (max_v - min_v) / ((1u64 << b) - 1) as f64,
+            Some(_) => return Err(Error::OutOfRange("dac.bits")),
+            None => 0.0,
+        };
+        if finite(model.sensor.quantum_um, "sensor.quantum_um")? < 0.0 {
+            return Err(Error::OutOfRange("sensor.quantum_um"));
+        }
+        if finite(model.sensor.noise_rms_um, "sensor.noise_rms_um")? < 0.0 {
+            return Err(Error::OutOfRange("sensor.noise_rms_um"));
+        }
+        Ok(Self {
+            hysteresis: model.hysteresis.operator(),
+            dynamics: Filter::new(&model.dynamics, d)?,
+            creep: Filter::new(&model.creep, Discretisation::tustin(sample_rate_hz))?,
+            sensor_lpf,
+            quantum_um: model.sensor.quantum_um,
+            noise_rms_um: model.sensor.noise_rms_um,
+            dac_lsb_v,
+            dac_min_v: min_v,
+            dac_max_v: max_v,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            y_true_um: 0.0,
+            y_meas_um: 0.0,
+        })
+    }
+
+    /// The sensor reading for this tick (µm).
+    #[inline]
+    pub fn read(&self) -> f64 {
+        self.y_meas_um
+    }
+
+    /// The true displacement behind the last reading (µm), before the sensor.
+    #[inline]
+    pub fn true_output(&self) -> f64 {
+        self.y_true_um
+    }
+
+    /// Apply `u_v` for one period. Returns the voltage the DAC really produced.
+    #[inline]
+    pub fn write(&mut self, u_v: f64) -> f64 {
+        let u = self.dac(u_v);
+        let p = self.hysteresis.step(u);
+        let y = self.dynamics.step(p) + self.creep.step(u);
+        self.y_true_um = y;
+        let mut m = match &mut self.sensor_lpf {
+            Some(f) => f.step(y),
+            None => y,
+        };
+        if self.noise_rms_um > 0.0 {
+            let n: f64 = StandardNormal.sample(&mut self.rng);
+            m += self.noise_rms_um * n;
+        }
+        if self.quantum_um > 0.0 {
+            m = (m / self.quantum_um).round() * self.quantum_um;
+        }
+        self.y_meas_um = m;
+        u
+    }
+
+    #[inline]
+    fn dac(&self, u_v: f64) -> f64 {
+        // NaN never reaches the actuator: it maps to the lowest code.
+        let u = if u_v.is_nan() { 0.0 } else { u_v };
+        let u = u.clamp(self.dac_min_v, self.dac_max_v);
+        if self.dac_lsb_v > 0.0 {
+            self.dac_min_v + ((u - self.dac_min_v) / self.dac_lsb_v).round() * self.dac_lsb_v
+        } else {
+            u
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets;
+
+    #[test]
+    fn static_gain_is_the_loading_curve_plus_creep() {
+        let m = presets::nominal_plant();
+        let mut p = Plant::new(&m, 20_000.0, 1).unwrap();
+        // Hold 5 V for 0.5 s: D has settled (its slowest mode decays in ~41 ms), creep has not.
+        let n = 10_000;
+        for _ in 0..n {
+            p.write(5.0);
+        }
+        let hyst = m.hysteresis.loading_curve(5.0);
+        let creep_part = p.read() - hyst;
+        // Cr step response at 0.5 s for 5 V: between its instantaneous part 5·3e-4 and DC 5·0.15625.
+        assert!(
+            creep_part > 5.0 * 3e-4 && creep_part < 5.0 * 0.15625,
+            "{creep_part}"
+        );
+    }
+
+    #[test]
+    fn same_seed_same_noise() {
+        let m = presets::paper_plant();
+        let mut a = Plant::new(&m, 20_000.0, 7).unwrap();
+        let mut b = Plant::new(&m, 20_000.0, 7).unwrap();
+        let mut c = Plant::new(&m, 20_000.0, 8).unwrap();
+        let mut differs = false;
+        for k in 0..1000 {
+            let u = (k as f64 * 0.01).sin();
+            a.write(u);
+            b.write(u);
+            c.write(u);
+            assert_eq!(a.read(), b.read());
+            differs |= a.read() != c.read();
+        }
+        assert!(differs);
+    }
+
+    #[test]
+    fn dac_clamps_quantises_and_refuses_nan() {
+        let m = presets::paper_plant();
+        let mut p = Plant::new(&m, 20_000.0, 1).unwrap();
+        assert_eq!(p.write(1e9), m.dac.max_v);
+        assert_eq!(p.write(-1e9), m.dac.min_v);
+        let u = p.write(f64::NAN);
+        assert!(u.is_finite() && u.abs() <= 1e-3);
+        let lsb = (m.dac.max_v - m.dac.min_v) / 65535.0;
+        let q = p.write(1.2345);
+        assert!((q - 1.2345).abs() <= lsb / 2.0 + 1e-12);
+    }
+}
