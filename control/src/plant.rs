@@ -3,7 +3,7 @@
 
 use crate::error::{finite, positive, Error};
 use crate::hysteresis::{PiModel, PiOperator};
-use crate::lti::{Discretisation, Filter, TransferFunction};
+use crate::lti::{Discretisation, Filter, TransferFunction, ZohModal};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -31,6 +31,42 @@ pub struct DacModel {
     pub max_v: f64,
 }
 
+/// How the plant's linear paths are discretised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantDiscretisation {
+    /// Tustin, exactly as the controller discretises its models (the `nominal` plant).
+    Tustin,
+    /// Exact zero-order hold: the physics of a DAC driving a continuous plant (`paper`).
+    ExactZoh,
+}
+
+/// A linear path of the plant, realised one way or the other.
+#[derive(Debug, Clone)]
+enum Path {
+    Tustin(Filter),
+    Zoh(ZohModal),
+}
+
+impl Path {
+    fn new(tf: &TransferFunction, how: PlantDiscretisation, fs: f64) -> Result<Self, Error> {
+        Ok(match how {
+            PlantDiscretisation::Tustin => {
+                Path::Tustin(Filter::new(tf, Discretisation::tustin(fs))?)
+            }
+            PlantDiscretisation::ExactZoh => Path::Zoh(ZohModal::new(tf, fs)?),
+        })
+    }
+
+    #[inline]
+    fn advance(&mut self, x: f64) -> f64 {
+        match self {
+            Path::Tustin(f) => f.step(x),
+            Path::Zoh(z) => z.hold(x),
+        }
+    }
+}
+
 /// Everything that defines a simulated creep-Hammerstein plant.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantModel {
@@ -38,8 +74,8 @@ pub struct PlantModel {
     pub hysteresis: PiModel,
     /// Mechanical dynamics D (Eq. 3 shape), D(0) = 1.
     pub dynamics: TransferFunction,
-    /// Pre-warping frequency used to discretise D (Hz); None: plain Tustin.
-    pub dynamics_prewarp_hz: Option<f64>,
+    /// How D and Cr are discretised.
+    pub discretisation: PlantDiscretisation,
     /// Creep Cr (Eq. 4 shape), µm/V.
     pub creep: TransferFunction,
     /// The sensor.
@@ -57,8 +93,8 @@ pub struct PlantModel {
 #[derive(Debug, Clone)]
 pub struct Plant {
     hysteresis: PiOperator,
-    dynamics: Filter,
-    creep: Filter,
+    dynamics: Path,
+    creep: Path,
     sensor_lpf: Option<Filter>,
     quantum_um: f64,
     noise_rms_um: f64,
@@ -74,10 +110,6 @@ impl Plant {
     /// A plant at rest, sampled at `sample_rate_hz`, noise seeded by `seed`.
     pub fn new(model: &PlantModel, sample_rate_hz: f64, seed: u64) -> Result<Self, Error> {
         positive(sample_rate_hz, "sample_rate_hz")?;
-        let d = Discretisation {
-            sample_rate_hz,
-            prewarp_hz: model.dynamics_prewarp_hz,
-        };
         let sensor_lpf = match model.sensor.bandwidth_hz {
             Some(bw) => {
                 let tau = 1.0 / (2.0 * std::f64::consts::PI * positive(bw, "sensor.bandwidth_hz")?);
@@ -106,8 +138,8 @@ impl Plant {
         }
         Ok(Self {
             hysteresis: model.hysteresis.operator(),
-            dynamics: Filter::new(&model.dynamics, d)?,
-            creep: Filter::new(&model.creep, Discretisation::tustin(sample_rate_hz))?,
+            dynamics: Path::new(&model.dynamics, model.discretisation, sample_rate_hz)?,
+            creep: Path::new(&model.creep, model.discretisation, sample_rate_hz)?,
             sensor_lpf,
             quantum_um: model.sensor.quantum_um,
             noise_rms_um: model.sensor.noise_rms_um,
@@ -137,7 +169,7 @@ impl Plant {
     pub fn write(&mut self, u_v: f64) -> f64 {
         let u = self.dac(u_v);
         let p = self.hysteresis.step(u);
-        let y = self.dynamics.step(p) + self.creep.step(u);
+        let y = self.dynamics.advance(p) + self.creep.advance(u);
         self.y_true_um = y;
         let mut m = match &mut self.sensor_lpf {
             Some(f) => f.step(y),

@@ -9,7 +9,7 @@
 
 use crate::hysteresis::{PiFamily, PiModel};
 use crate::lti::{Complex, TransferFunction};
-use crate::plant::{DacModel, PlantModel, SensorModel};
+use crate::plant::{DacModel, PlantDiscretisation, PlantModel, SensorModel};
 
 /// Eq. 3 as printed: `0.35684 (s+4005)(s²+5441s+3.4e7) / ((s+2197)(s²+48.93s+2.4e7))`.
 /// Its DC gain is ≈ 0.9215, not 1 (PAPER-NOTES); see [`dhat`].
@@ -52,24 +52,25 @@ pub const OUTPUT_MIN_V: f64 = -15.0;
 pub const OUTPUT_MAX_V: f64 = 15.0;
 
 /// Calibrated weight scale β of the preset PI (µm/V).
-pub const PAPER_PI_BETA: f64 = 1.4274;
+pub const PAPER_PI_BETA: f64 = 1.430176;
 /// Calibrated weight decay γ of the preset PI (1/V).
-pub const PAPER_PI_GAMMA: f64 = 0.5960;
+pub const PAPER_PI_GAMMA: f64 = 0.600283;
 /// Calibrated factor on Eq. 4 for the `paper` plant's creep: Eq. 4 predicts about a quarter
 /// of the creep the paper states (PAPER-NOTES).
-pub const PAPER_CREEP_SCALE: f64 = 4.40;
+pub const PAPER_CREEP_SCALE: f64 = 4.39147;
 /// Calibrated real pole of the `paper` plant's dynamics (rad/s; Eq. 3 has 2197): normalised
 /// Eq. 3 overshoots 50 %, the paper states 35 %. The resonance (780 Hz, ζ = 0.005) and the
 /// zeros are those of Eq. 3.
-pub const PAPER_REAL_POLE_RAD_S: f64 = 1529.0;
+pub const PAPER_REAL_POLE_RAD_S: f64 = 1541.444;
 
 /// `nominal`: the plant is exactly the controller's models (normalised Eq. 3, Eq. 4, the
-/// preset PI), with an ideal sensor and DAC. The case of Eq. 14.
+/// preset PI), discretised as the controller discretises them (Tustin), with an ideal sensor
+/// and DAC. The case of Eq. 14.
 pub fn nominal_plant() -> PlantModel {
     PlantModel {
         hysteresis: pi_model(),
         dynamics: dhat().0,
-        dynamics_prewarp_hz: None,
+        discretisation: PlantDiscretisation::Tustin,
         creep: crhat(),
         sensor: SensorModel {
             bandwidth_hz: None,
@@ -84,18 +85,53 @@ pub fn nominal_plant() -> PlantModel {
     }
 }
 
+/// The calibrated parameters of the `paper` plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperParams {
+    /// PI weight scale β (µm/V).
+    pub beta: f64,
+    /// PI weight decay γ (1/V).
+    pub gamma_per_v: f64,
+    /// Factor on Eq. 4.
+    pub creep_scale: f64,
+    /// Real pole of D (rad/s).
+    pub real_pole_rad_s: f64,
+}
+
+impl PaperParams {
+    /// The values in force (see the module doc for how they were found).
+    pub const CALIBRATED: Self = Self {
+        beta: PAPER_PI_BETA,
+        gamma_per_v: PAPER_PI_GAMMA,
+        creep_scale: PAPER_CREEP_SCALE,
+        real_pole_rad_s: PAPER_REAL_POLE_RAD_S,
+    };
+}
+
 /// `paper`: open-loop figures as the paper states them (±28 µm at ±10 V, 14.3 %
 /// hysteresis, 35 % overshoot, 22.5 % creep over 10 min, resonance near 780 Hz), a Keyence
 /// LC2420-like sensor (5 kHz bandwidth, 10 nm resolution, 5 nm RMS noise) and a 16-bit DAC.
+/// Its linear paths are discretised exactly (zero-order hold), as physics would have them.
 pub fn paper_plant() -> PlantModel {
-    let (dyn_n, _) = dynamics_with_real_pole(PAPER_REAL_POLE_RAD_S, 1.0)
+    paper_plant_with(PaperParams::CALIBRATED)
+}
+
+/// The `paper` plant with other parameters (calibration, robustness studies).
+pub fn paper_plant_with(p: PaperParams) -> PlantModel {
+    let (dyn_n, _) = dynamics_with_real_pole(p.real_pole_rad_s, 1.0)
         .normalised()
         .expect("finite DC gain");
+    let pi = PiModel::from_family(PiFamily {
+        beta: p.beta,
+        gamma_per_v: p.gamma_per_v,
+        ..pi_family()
+    })
+    .expect("positive parameters");
     PlantModel {
-        hysteresis: pi_model(),
+        hysteresis: pi,
         dynamics: dyn_n,
-        dynamics_prewarp_hz: Some(780.0),
-        creep: creep_scaled(PAPER_CREEP_SCALE),
+        discretisation: PlantDiscretisation::ExactZoh,
+        creep: creep_scaled(p.creep_scale),
         sensor: SensorModel {
             bandwidth_hz: Some(5000.0),
             quantum_um: 0.01,

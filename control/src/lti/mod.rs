@@ -4,7 +4,9 @@
 
 mod realise;
 mod tf;
+mod zoh;
 
 pub use nalgebra::Complex;
 pub use realise::{Discretisation, Filter};
 pub use tf::{Mode, TfSummary, TransferFunction};
+pub use zoh::ZohModal;

@@ -218,7 +218,7 @@ fn unwrap_deg(mut v: Vec<f64>) -> Vec<f64> {
 fn design_model(p: &Program) -> Option<(&'static str, piezo_control::lti::TransferFunction)> {
     match (p.spec.loop_kind, p.spec.tr_s) {
         (LoopKind::Closed, Some(tr)) => gabarit(tr).ok().map(|w| ("design W(s) (Eq. 13)", w)),
-        (LoopKind::Open, _) => Some(("D̂(s), Eq. 3 normalised", p.models.dynamics.clone())),
+        (LoopKind::Open, _) => Some(("model D(s): Eq. 3 normalised", p.models.dynamics.clone())),
         _ => None,
     }
 }

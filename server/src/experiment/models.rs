@@ -18,7 +18,7 @@ fn plant_model(p: &Program) -> Value {
         Some(m) => json!({
             "hysteresis": pi(&m.hysteresis),
             "dynamics": m.dynamics.summary(),
-            "dynamics_prewarp_hz": m.dynamics_prewarp_hz,
+            "discretisation": m.discretisation,
             "creep": m.creep.summary(),
             "sensor": m.sensor,
             "dac": m.dac,

@@ -35,26 +35,40 @@ pub(super) const TICK: f64 = 17.0;
 const MARGIN: f64 = 14.0;
 pub(super) const TICK_LEN: f64 = 5.0;
 pub(super) const X_AREA: f64 = 50.0;
+/// Height of the title block, and least height of a panel, at scale 1.
+const HEADER: f64 = 70.0;
+const PANEL: f64 = 150.0;
+const MIN_FIT: f64 = 0.6;
 
 pub(super) type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<Axis, Axis>>;
+
+/// Scale of text and lengths for a figure of `w` x `h` px with `panels` panels: 1 at 900x600,
+/// shrinking when the panels would not fit their fixed parts (`min_height` says when they can't).
+pub(super) fn fit(w: u32, h: u32, panels: usize) -> f64 {
+    let (w, h) = (f64::from(w), f64::from(h));
+    let room = h / (HEADER + PANEL * panels as f64);
+    (w / 900.0).min(h / 600.0).clamp(0.75, 2.0).min(room)
+}
+
+/// The least figure height that leaves every panel a usable plot.
+pub(super) fn min_height(panels: usize) -> f64 {
+    MIN_FIT * (HEADER + PANEL * panels as f64)
+}
 
 /// Sizes for one rendering: `k` scales every length, `dy` corrects the rasterised text
 /// baseline (a fraction of the font size; the SVG viewer places its own text).
 pub(super) struct Theme {
     pub k: f64,
     dy: f64,
+    /// Drawing to a bitmap (PNG) rather than to SVG.
+    pub bitmap: bool,
 }
 
 impl Theme {
-    pub fn new(w: u32, h: u32, supersample: u32, bitmap: bool) -> Self {
-        let fit = (f64::from(w) * f64::from(h) / 540_000.0)
-            .sqrt()
-            .clamp(0.75, 2.0);
+    pub fn new(w: u32, h: u32, panels: usize, supersample: u32, bitmap: bool) -> Self {
         let dy = if bitmap { 0.2 } else { 0.0 };
-        Theme {
-            k: fit * f64::from(supersample),
-            dy,
-        }
+        let k = fit(w, h, panels) * f64::from(supersample);
+        Theme { k, dy, bitmap }
     }
     pub fn px(&self, v: f64) -> i32 {
         (v * self.k).round() as i32
@@ -176,7 +190,11 @@ fn header<DB: DrawingBackend>(
 }
 
 /// Widest tick label of `axis` in pixels.
-fn label_width<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, axis: &Axis, th: &Theme) -> i32 {
+pub(super) fn label_width<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    axis: &Axis,
+    th: &Theme,
+) -> i32 {
     let style = th.font(TICK, INK);
     axis.major
         .iter()
@@ -197,15 +215,16 @@ pub(super) fn y_area<DB: DrawingBackend>(
 
 pub(super) fn x_axis(bounds: Option<Bounds>, log: bool, plot_w: f64) -> Axis {
     let (lo, hi) = padded(bounds.map(|b| b.x), 0.02);
-    let target = (plot_w / 110.0).clamp(2.0, 10.0) as usize;
+    let target = (plot_w / 110.0).clamp(2.0, 10.0).floor();
     if log {
         Axis::log(lo, hi, target)
     } else {
-        Axis::linear(lo, hi, target)
+        Axis::linear(lo, hi, target, plot_w / 70.0)
     }
 }
 
 pub(super) fn y_axis(bounds: Option<(f64, f64)>, plot_h: f64) -> Axis {
     let (lo, hi) = padded(bounds, 0.06);
-    Axis::linear(lo, hi, (plot_h / 32.0).clamp(3.0, 8.0) as usize)
+    let target = (plot_h / 50.0).clamp(3.0, 6.0).floor();
+    Axis::linear(lo, hi, target, plot_h / 28.0)
 }

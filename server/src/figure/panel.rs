@@ -2,10 +2,11 @@
 
 use super::axis::Axis;
 use super::data::Bounds;
-use super::draw::{prepare_all, x_axis, y_area, y_axis, Chart, Ctx, Line, Theme};
+use super::draw::{label_width, prepare_all, x_axis, y_area, y_axis, Chart, Ctx, Line, Theme};
 use super::draw::{AXIS, GRID, GRID_MINOR, INK, LABEL, MUTED, TICK, TICK_LEN, X_AREA};
 use super::{Panel, Style};
 use anyhow::Result;
+use plotters::chart::DualCoordChartContext;
 use plotters::coord::cartesian::Cartesian2d;
 use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
@@ -15,6 +16,7 @@ use std::ops::Range;
 
 type Plot = (Range<i32>, Range<i32>);
 type Area<DB> = DrawingArea<DB, Cartesian2d<Axis, Axis>>;
+type Dual<'a, DB> = DualCoordChartContext<'a, DB, Cartesian2d<Axis, Axis>, Cartesian2d<Axis, Axis>>;
 
 /// Everything decided about a panel before drawing it.
 pub(super) struct Plan {
@@ -44,17 +46,20 @@ pub(super) fn plan<DB: DrawingBackend>(
         .as_ref()
         .map(|a| prepare_all(&a.series, panel.log_x, budget));
     let (lines2, b2) = second.unwrap_or_default();
-    let (w, h) = area.dim_in_pixel();
     let legend = panel.y2.is_some() || lines.len() + lines2.len() > 1;
     let top = th.px(if legend { 38.0 } else { 16.0 });
+    let (w, h) = area.dim_in_pixel();
     let plot_h = (f64::from(h) - f64::from(top)) / th.k - X_AREA;
     let y = y_axis(b1.map(|b| b.y), plot_h);
     let y2 = panel.y2.as_ref().map(|_| y_axis(b2.map(|b| b.y), plot_h));
-    let left = y_area(area, &y, th);
+    let left = y_area(area, &y, th).min(w as i32 * 3 / 10);
     let right = y2.as_ref().map_or(th.px(18.0), |a| y_area(area, a, th));
+    let right = right.min(w as i32 / 4);
     let bounds = Bounds::union(b1, b2);
     let plot_w = f64::from(w as i32 - left - right) / th.k;
     let x = x_axis(bounds, panel.log_x, plot_w);
+    // The last x tick label may stick out past the plot's right edge.
+    let right = right.max(label_width(area, &x, th) / 2 + th.px(4.0));
     Plan {
         lines,
         lines2,
@@ -96,20 +101,9 @@ pub(super) fn draw_panel<DB: DrawingBackend>(
     let mut chart = chart.set_secondary_coord(p.x.clone(), y2);
     mesh(&mut chart, &p.x, &p.y, th)?;
     let plot = chart.plotting_area().get_pixel_range();
+    secondary(&mut chart, p, th)?;
     for line in &p.lines {
         draw_line(chart.plotting_area(), line, th)?;
-    }
-    if let Some(y2) = &p.y2 {
-        let fy = |v: &f64| y2.label(*v);
-        let mut axes = chart.configure_secondary_axes();
-        axes.axis_style(AXIS.stroke_width(th.stroke(1.0)))
-            .y_label_formatter(&fy);
-        axes.set_all_tick_mark_size(th.px(TICK_LEN))
-            .label_style(th.font(TICK, INK));
-        axes.y_label_offset(th.fix(TICK)).draw().ctx()?;
-        for line in &p.lines2 {
-            draw_line(chart.secondary_plotting_area(), line, th)?;
-        }
     }
     titles(root, area, panel, &plot, th)?;
     if p.legend {
@@ -119,6 +113,24 @@ pub(super) fn draw_panel<DB: DrawingBackend>(
         Some(_) => Ok(()),
         None => centred(root, &plot, "no data", th),
     }
+}
+
+/// The right-hand axis and its series, drawn under the primary series.
+fn secondary<DB: DrawingBackend>(chart: &mut Dual<DB>, p: &Plan, th: &Theme) -> Result<()> {
+    let Some(y2) = &p.y2 else {
+        return Ok(());
+    };
+    let fy = |v: &f64| y2.label(*v);
+    let mut axes = chart.configure_secondary_axes();
+    axes.axis_style(AXIS.stroke_width(th.stroke(1.0)))
+        .y_label_formatter(&fy);
+    axes.set_all_tick_mark_size(th.px(TICK_LEN))
+        .label_style(th.font(TICK, INK));
+    axes.y_label_offset(th.fix(TICK)).draw().ctx()?;
+    for line in &p.lines2 {
+        draw_line(chart.secondary_plotting_area(), line, th)?;
+    }
+    Ok(())
 }
 
 fn mesh<DB: DrawingBackend>(chart: &mut Chart<DB>, x: &Axis, y: &Axis, th: &Theme) -> Result<()> {
@@ -145,18 +157,41 @@ fn draw_line<DB: DrawingBackend>(area: &Area<DB>, line: &Line, th: &Theme) -> Re
         match (line.style, run.len()) {
             (Style::Points, _) | (_, 1) => {
                 for &p in run {
-                    area.draw(&Circle::new(p, th.px(2.4), dot)).ctx()?;
+                    area.draw(&Circle::new(p, th.px(2.8), dot)).ctx()?;
                 }
             }
-            (Style::Solid, _) => area.draw(&PathElement::new(run.clone(), style)).ctx()?,
-            (Style::Dashed, _) => {
+            (Style::Dashed, _) if dashable(area, run) => {
                 let (dash, gap) = (th.px(7.0), th.px(4.0));
                 let path = DashedPathElement::new(run.iter().copied(), dash, gap, style);
                 area.draw(&path).ctx()?;
             }
+            _ if th.bitmap => solid_segments(area, run, style)?,
+            _ => area.draw(&PathElement::new(run.clone(), style)).ctx()?,
         }
     }
     Ok(())
+}
+
+/// Draws a thick polyline as separate segments: plotters' bitmap stroker joins the segments
+/// of a path into one polygon, which goes wrong (long spikes) where the path turns back.
+fn solid_segments<DB: DrawingBackend>(
+    area: &Area<DB>,
+    run: &[(f64, f64)],
+    style: ShapeStyle,
+) -> Result<()> {
+    run.windows(2)
+        .try_for_each(|w| area.draw(&PathElement::new(w.to_vec(), style)).ctx())
+}
+
+/// Whether dashing `run` is worth it: a path many times longer than the plot is wide (dense
+/// noise) would only turn into a cloud of tiny dashes, so it is drawn solid.
+fn dashable<DB: DrawingBackend>(area: &Area<DB>, run: &[(f64, f64)]) -> bool {
+    let px: Vec<(i32, i32)> = run.iter().map(|p| area.map_coordinate(p)).collect();
+    let len: f64 = px
+        .windows(2)
+        .map(|w| f64::from(w[1].0 - w[0].0).hypot(f64::from(w[1].1 - w[0].1)))
+        .sum();
+    len < 20.0 * f64::from(area.dim_in_pixel().0.max(1))
 }
 
 /// Axis titles: x centred below the plot, y (and y2) rotated beside it.
@@ -197,6 +232,7 @@ fn legend<DB: DrawingBackend>(
 ) -> Result<()> {
     let style = th.font(TICK, INK).pos(Pos::new(HPos::Left, VPos::Center));
     let entries = p.lines.iter().map(|l| (l, l.label.clone()));
+    let entries = entries.filter(|(_, t)| !t.is_empty());
     let right = p
         .lines2
         .iter()
@@ -229,11 +265,11 @@ fn swatch<DB: DrawingBackend>(
     match line.style {
         Style::Solid => root.draw(&PathElement::new(ends, style)).ctx(),
         Style::Dashed => {
-            let path = DashedPathElement::new(ends.into_iter(), th.px(7.0), th.px(4.0), style);
+            let path = DashedPathElement::new(ends, th.px(7.0), th.px(4.0), style);
             root.draw(&path).ctx()
         }
         Style::Points => [1, 3, 5].iter().try_for_each(|i| {
-            let c = Circle::new((x + len * i / 6, y), th.px(2.4), line.colour.filled());
+            let c = Circle::new((x + len * i / 6, y), th.px(2.8), line.colour.filled());
             root.draw(&c).ctx()
         }),
     }

@@ -1,0 +1,197 @@
+//! Exact zero-order-hold discretisation in modal form, for simulating a continuous plant
+//! driven by a DAC: the input is constant over each period, and the sampled output equals the
+//! continuous system's output at the sampling instants, to rounding error.
+//!
+//! `H(s) = d + Σ_i r_i / (s − p_i)` (distinct poles). Each mode `ẋ = p x + u` held over T:
+//! `x⁺ = e^{pT} x + (e^{pT} − 1)/p · u`, written `x⁺ = x + m x + b u` with `m = expm1(pT)` so
+//! that poles within 10⁻⁷ of z = 1 (the creep poles at 20 kHz) keep full precision.
+
+use super::tf::TransferFunction;
+use crate::error::{positive, Error};
+use nalgebra::Complex;
+
+#[derive(Debug, Clone, Copy)]
+struct RealMode {
+    m: f64,
+    b: f64,
+    r: f64,
+    x: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PairMode {
+    m: Complex<f64>,
+    b: Complex<f64>,
+    r: Complex<f64>,
+    x: Complex<f64>,
+}
+
+/// A continuous system discretised exactly for piecewise-constant inputs.
+///
+/// Thread and timing contract: built off the realtime thread; `hold` is called once per tick,
+/// never allocates or fails.
+#[derive(Debug, Clone)]
+pub struct ZohModal {
+    d: f64,
+    reals: Vec<RealMode>,
+    pairs: Vec<PairMode>,
+}
+
+/// `e^z − 1` without cancellation for small |z|.
+fn expm1(z: Complex<f64>) -> Complex<f64> {
+    if z.norm() < 1e-2 {
+        // Taylor to z⁶: the remainder |z|⁷/5040 < 2·10⁻¹⁸.
+        let mut term = z;
+        let mut sum = z;
+        for k in 2..=6 {
+            term *= z / k as f64;
+            sum += term;
+        }
+        sum
+    } else {
+        z.exp() - 1.0
+    }
+}
+
+impl ZohModal {
+    /// Discretise a proper H(s) with distinct poles at `sample_rate_hz`.
+    pub fn new(tf: &TransferFunction, sample_rate_hz: f64) -> Result<Self, Error> {
+        let ts = 1.0 / positive(sample_rate_hz, "sample_rate_hz")?;
+        if tf.relative_degree() < 0 {
+            return Err(Error::Unrealisable(
+                "transfer function is improper (more zeros than poles)",
+            ));
+        }
+        let poles = tf.poles();
+        let d = if tf.relative_degree() == 0 {
+            tf.zpk_gain()
+        } else {
+            0.0
+        };
+        let (mut reals, mut pairs) = (Vec::new(), Vec::new());
+        for (i, p) in poles.iter().enumerate() {
+            if p.im < 0.0 {
+                continue;
+            }
+            let mut den = Complex::new(1.0, 0.0);
+            for (j, q) in poles.iter().enumerate() {
+                if j != i {
+                    den *= p - q;
+                }
+            }
+            if den.norm() <= 1e-12 * p.norm().max(1.0).powi(poles.len() as i32 - 1) {
+                return Err(Error::Unrealisable(
+                    "repeated poles: the modal ZOH realisation needs distinct poles",
+                ));
+            }
+            let num: Complex<f64> = tf.zeros().iter().map(|z| p - z).product();
+            let r = num * tf.zpk_gain() / den;
+            let m = expm1(p * ts);
+            let b = if p.norm() == 0.0 {
+                Complex::new(ts, 0.0)
+            } else {
+                m / p
+            };
+            if p.im == 0.0 {
+                reals.push(RealMode {
+                    m: m.re,
+                    b: b.re,
+                    r: r.re,
+                    x: 0.0,
+                });
+            } else {
+                pairs.push(PairMode {
+                    m,
+                    b,
+                    r,
+                    x: Complex::new(0.0, 0.0),
+                });
+            }
+        }
+        Ok(Self { d, reals, pairs })
+    }
+
+    /// Hold `u` for one period; return the output at the end of it (the next sampling
+    /// instant), `d·u + Σ r_i x_i`.
+    #[inline]
+    pub fn hold(&mut self, u: f64) -> f64 {
+        let mut y = self.d * u;
+        for q in self.reals.iter_mut() {
+            q.x += q.m * q.x + q.b * u;
+            y += q.r * q.x;
+        }
+        for q in self.pairs.iter_mut() {
+            q.x += q.m * q.x + q.b * u;
+            y += 2.0 * (q.r * q.x).re;
+        }
+        y
+    }
+
+    /// Back to rest.
+    pub fn reset(&mut self) {
+        self.reals.iter_mut().for_each(|q| q.x = 0.0);
+        self.pairs
+            .iter_mut()
+            .for_each(|q| q.x = Complex::new(0.0, 0.0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::presets;
+
+    /// y(t) = H(0) + Σ Res(H, p) e^{pt}/p for a unit step: the continuous oracle.
+    fn step_closed_form(h: &TransferFunction, t: f64) -> f64 {
+        let mut y = Complex::new(h.dc_gain().unwrap(), 0.0);
+        for (i, p) in h.poles().iter().enumerate() {
+            let num: Complex<f64> = h.zeros().iter().map(|z| p - z).product();
+            let den: Complex<f64> = h
+                .poles()
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, q)| p - q)
+                .product();
+            y += num * h.zpk_gain() / den * (p * t).exp() / p;
+        }
+        y.re
+    }
+
+    #[test]
+    fn step_response_is_exact_at_the_samples() {
+        // Normalised Eq. 3: resonance, real pole, biproper.
+        let (d, _) = presets::dhat();
+        let fs = 20_000.0;
+        let mut z = ZohModal::new(&d, fs).unwrap();
+        for k in 1..=2000 {
+            let y = z.hold(1.0);
+            let exact = step_closed_form(&d, k as f64 / fs);
+            assert!((y - exact).abs() < 1e-11, "k = {k}: {y} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn creep_poles_keep_their_precision() {
+        // Eq. 4 over 20 s: poles at z = 1 − 2·10⁻⁷.
+        let cr = presets::crhat();
+        let fs = 20_000.0;
+        let mut z = ZohModal::new(&cr, fs).unwrap();
+        let n = 400_000;
+        let mut y = 0.0;
+        for _ in 0..n {
+            y = z.hold(1.0);
+        }
+        let exact = step_closed_form(&cr, n as f64 / fs);
+        assert!((y - exact).abs() < 1e-12, "{y} vs {exact}");
+    }
+
+    #[test]
+    fn repeated_poles_are_refused() {
+        let h = TransferFunction::from_coeffs(&[1.0], &[1.0, 2.0, 1.0]).unwrap();
+        assert!(matches!(
+            ZohModal::new(&h, 1000.0),
+            Err(Error::Unrealisable(_))
+        ));
+    }
+}
