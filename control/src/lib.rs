@@ -8,6 +8,7 @@
 pub mod controller;
 pub mod error;
 pub mod hysteresis;
+pub mod ident;
 pub mod limits;
 pub mod lti;
 pub mod metrics;
