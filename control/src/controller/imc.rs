@@ -8,6 +8,7 @@
 //! 3. `us = κ·(yr − e)` with `κ = W/D̂` (Eq. 12) or `κ = W` (Eq. 17);
 //! 4. creep compensation `v = us − Ĉr·u_prev` (structure `input`);
 //! 5. `u = P̂⁻¹[v]` (Eq. 5);
+//!
 //! then the worker clamps u, and `commit(u_applied)` feeds the models with what was really
 //! applied: `v_eff = P̂[u_applied]`, the inverse steps with `v_eff` (so it stays the exact
 //! inverse of the applied history), the model D̂ steps with the matching `us_eff`.
