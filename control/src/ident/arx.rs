@@ -3,7 +3,11 @@
 //! starting point of the output-error fit of D̂ (Sec. II-C-2 uses ARMAX; the output-error
 //! refinement that follows removes the equation-error bias of plain ARX).
 
-use nalgebra::{Complex, DMatrix, DVector};
+use nalgebra::{Complex, DMatrix, DVector, Schur, SVD};
+
+/// Iteration cap of the SVD and Schur decompositions: a bound instead of nalgebra's
+/// unlimited default, so that no input can make them spin.
+pub(crate) const MAX_ITERATIONS: usize = 10_000;
 
 /// A discrete model `Σ_i b_i z^{−i} / Σ_i a_i z^{−i}` with `a_0 = 1`.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,8 +36,11 @@ pub(crate) fn fit(y: &[f64], x: &[f64], order: usize) -> Option<DiscreteModel> {
             at(x, k, c - order)
         }
     });
+    if phi.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
     let rhs = DVector::from_column_slice(&y[..m]);
-    let svd = phi.svd(true, true);
+    let svd = SVD::try_new(phi, true, true, f64::EPSILON, MAX_ITERATIONS)?;
     let eps = 1e-12 * svd.singular_values.max();
     let theta = svd.solve(&rhs, eps).ok()?;
     if theta.iter().any(|v| !v.is_finite()) {
@@ -58,7 +65,7 @@ pub(crate) struct ContinuousRoots {
 /// Map a discrete model to continuous time: every root `z` goes to `s = c (z − 1)/(z + 1)`
 /// (the inverse of Tustin's `z = (c + s)/(c − s)`), and the DC gain is `H(z = 1)`. A root
 /// at z = −1 (Tustin's image of s = ∞) is dropped.
-pub(crate) fn to_continuous(d: &DiscreteModel, c: f64) -> ContinuousRoots {
+pub(crate) fn to_continuous(d: &DiscreteModel, c: f64) -> Option<ContinuousRoots> {
     let map = |roots: Vec<Complex<f64>>| -> Vec<Complex<f64>> {
         roots
             .into_iter()
@@ -68,25 +75,29 @@ pub(crate) fn to_continuous(d: &DiscreteModel, c: f64) -> ContinuousRoots {
     };
     // Σ a_i z^{−i} = z^{−n} Σ a_i z^{n−i}: the coefficients, highest power of z first.
     let dc_gain = d.b.iter().sum::<f64>() / d.a.iter().sum::<f64>();
-    ContinuousRoots {
-        zeros: map(roots(&d.b)),
-        poles: map(roots(&d.a)),
+    Some(ContinuousRoots {
+        zeros: map(roots(&d.b)?),
+        poles: map(roots(&d.a)?),
         dc_gain,
-    }
+    })
 }
 
 /// Roots of `c_0 x^n + … + c_n` (leading zeros dropped), as the eigenvalues of the
-/// companion matrix.
-pub(crate) fn roots(c: &[f64]) -> Vec<Complex<f64>> {
+/// companion matrix. None when the coefficients are not finite or the decomposition does
+/// not converge.
+pub(crate) fn roots(c: &[f64]) -> Option<Vec<Complex<f64>>> {
+    if c.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
     let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let first = c.iter().position(|v| v.abs() > 1e-14 * scale);
     let Some(first) = first else {
-        return vec![];
+        return Some(vec![]);
     };
     let c = &c[first..];
     let n = c.len() - 1;
     if n == 0 {
-        return vec![];
+        return Some(vec![]);
     }
     let mut m = DMatrix::<f64>::zeros(n, n);
     for j in 0..n {
@@ -95,7 +106,11 @@ pub(crate) fn roots(c: &[f64]) -> Vec<Complex<f64>> {
     for i in 1..n {
         m[(i, i - 1)] = 1.0;
     }
-    m.complex_eigenvalues().iter().copied().collect()
+    if m.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let schur = Schur::try_new(m, f64::EPSILON, MAX_ITERATIONS)?;
+    Some(schur.complex_eigenvalues().iter().copied().collect())
 }
 
 #[cfg(test)]
@@ -107,6 +122,7 @@ mod tests {
     fn roots_of_a_known_cubic() {
         // (x − 1)(x + 2)(x − 3) = x³ − 2x² − 5x + 6.
         let mut r: Vec<f64> = roots(&[1.0, -2.0, -5.0, 6.0])
+            .unwrap()
             .iter()
             .map(|z| z.re)
             .collect();
@@ -114,8 +130,9 @@ mod tests {
         for (a, b) in r.iter().zip([-2.0, 1.0, 3.0]) {
             assert!((a - b).abs() < 1e-12);
         }
-        assert!(roots(&[0.0, 0.0]).is_empty());
-        assert_eq!(roots(&[0.0, 2.0, 4.0]).len(), 1);
+        assert!(roots(&[0.0, 0.0]).unwrap().is_empty());
+        assert_eq!(roots(&[0.0, 2.0, 4.0]).unwrap().len(), 1);
+        assert!(roots(&[1.0, f64::NAN]).is_none());
     }
 
     #[test]
@@ -129,7 +146,7 @@ mod tests {
         let x = vec![1.0; 400];
         let y: Vec<f64> = x.iter().map(|v| f.step(*v)).collect();
         let d = fit(&y, &x, 2).unwrap();
-        let c = to_continuous(&d, 2.0 * fs);
+        let c = to_continuous(&d, 2.0 * fs).unwrap();
         assert!((c.dc_gain - 3.0).abs() < 1e-9, "{}", c.dc_gain);
         for p in &c.poles {
             assert!((p.norm() - wn).abs() < 1e-6 * wn, "{p}");

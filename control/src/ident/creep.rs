@@ -4,7 +4,7 @@
 
 use super::error::{check_non_negative, check_positive, check_series, IdentError};
 use super::lm::{minimise, Residuals};
-use crate::lti::{TfSummary, TransferFunction};
+use crate::lti::{Complex, TfSummary, TransferFunction};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use serde::Serialize;
 
@@ -119,14 +119,7 @@ pub fn fit_creep(
     let [(d1, tau1), (d2, tau2)] = modes;
     let (e1, e2) = (d1 / amplitude_v, d2 / amplitude_v);
     let (p1, p2) = (1.0 / tau1, 1.0 / tau2);
-    let tf = TransferFunction::from_coeffs(
-        &[
-            k,
-            k * (p1 + p2) + e1 * p1 + e2 * p2,
-            (k + e1 + e2) * p1 * p2,
-        ],
-        &[1.0, p1 + p2, p1 * p2],
-    )?;
+    let tf = creep_tf(k, [e1, e2], [p1, p2])?;
     let mut residual = vec![0.0; t.len()];
     data.residuals(p, &mut residual);
     let rms = (residual.iter().map(|e| e * e).sum::<f64>() / t.len() as f64).sqrt();
@@ -148,6 +141,33 @@ pub fn fit_creep(
         evaluations: out.evaluations,
         points: t.len(),
     })
+}
+
+/// `k + e₁ p₁/(s + p₁) + e₂ p₂/(s + p₂)` in zero-pole-gain form. Its numerator is
+/// `k s² + b s + c₀` with `b = k (p₁ + p₂) + e₁ p₁ + e₂ p₂`, `c₀ = (k + e₁ + e₂) p₁ p₂`; its
+/// zeros by the quadratic formula in its cancellation-free form (no eigenvalue iteration).
+fn creep_tf(k: f64, e: [f64; 2], p: [f64; 2]) -> Result<TransferFunction, IdentError> {
+    let b = k * (p[0] + p[1]) + e[0] * p[0] + e[1] * p[1];
+    let c0 = (k + e[0] + e[1]) * p[0] * p[1];
+    let (zeros, gain) = if k > 0.0 {
+        let (bb, cc) = (b / k, c0 / k);
+        let disc = bb * bb - 4.0 * cc;
+        let zeros = if disc < 0.0 {
+            let im = 0.5 * (-disc).sqrt();
+            vec![Complex::new(-0.5 * bb, im), Complex::new(-0.5 * bb, -im)]
+        } else {
+            let q = -0.5 * (bb + bb.signum() * disc.sqrt());
+            let other = if q == 0.0 { 0.0 } else { cc / q };
+            vec![Complex::new(q, 0.0), Complex::new(other, 0.0)]
+        };
+        (zeros, k)
+    } else if b != 0.0 {
+        (vec![Complex::new(-c0 / b, 0.0)], b)
+    } else {
+        (vec![], c0)
+    };
+    let poles = vec![Complex::new(-p[0], 0.0), Complex::new(-p[1], 0.0)];
+    Ok(TransferFunction::from_zpk(zeros, poles, gain)?)
 }
 
 /// Block means of `y − y₀` after `discard_s` and their times since the step (s).
@@ -270,5 +290,71 @@ impl Residuals for Drift<'_> {
             jac[(k, 4)] = -p[2] * e2 * t / tau2;
         }
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_fractions_of_eq4_give_back_its_zeros() {
+        // Eq. 4: 3e-4 (s+25)(s+0.01)/((s+0.12)(s+0.004)) = k + Σ e_i p_i/(s + p_i), with
+        // e_i p_i the residues: e_i = k (z₁ − p_i)(z₂ − p_i) / (p_i (p_j − p_i)), z = 25, 0.01.
+        let k = 3e-4;
+        let (p1, p2) = (0.12, 0.004);
+        let e1 = k * (25.0 - p1) * (0.01 - p1) / (p1 * (p2 - p1));
+        let e2 = k * (25.0 - p2) * (0.01 - p2) / (p2 * (p1 - p2));
+        let tf = creep_tf(k, [e1, e2], [p1, p2]).unwrap();
+        let mut z: Vec<f64> = tf.zeros().iter().map(|z| z.re).collect();
+        z.sort_by(f64::total_cmp);
+        assert!(
+            (z[0] + 25.0).abs() < 1e-9 && (z[1] + 0.01).abs() < 1e-12,
+            "{z:?}"
+        );
+        assert!((tf.dc_gain().unwrap() - 0.15625).abs() < 1e-12);
+        assert!((tf.zpk_gain() - k).abs() < 1e-18);
+        // Strictly proper when k = 0: one zero, gain b.
+        let sp = creep_tf(0.0, [e1, e2], [p1, p2]).unwrap();
+        assert_eq!(sp.relative_degree(), 1);
+        assert!((sp.dc_gain().unwrap() - (e1 + e2)).abs() < 1e-12);
+    }
+
+    /// A noise-free drift of known modes, decimated from 100 s at 1 kHz.
+    fn drift(fs: f64) -> Vec<f64> {
+        (0..(100.0 * fs) as usize)
+            .map(|n| {
+                let t = n as f64 / fs;
+                if n == 0 {
+                    0.0
+                } else {
+                    20.0 - 1.5 * (-t / 4.0).exp() - 3.0 * (-t / 60.0).exp()
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn recovers_two_exponentials_exactly() {
+        // Step written at tick 0, seen from sample 1 (delay 1): t = n − 1 samples, so the
+        // record is shifted by one sample against `drift`'s clock; build it aligned.
+        let fs = 1000.0;
+        let mut y = drift(fs);
+        y.rotate_right(1);
+        y[0] = 0.0;
+        let fit = fit_creep(&y, fs, 0, 2.0, CreepConfig::default()).unwrap();
+        let [t1, t2] = fit.time_constants_s;
+        assert!(
+            (t1 - 4.0).abs() < 1e-3 && (t2 - 60.0).abs() < 1e-2,
+            "{t1} {t2}"
+        );
+        let [d1, d2] = fit.amplitudes_um;
+        assert!(
+            (d1 - 1.5).abs() < 1e-3 && (d2 - 3.0).abs() < 1e-3,
+            "{d1} {d2}"
+        );
+        // φ(A) = 20 − 4.5 − A k.
+        assert!((fit.instantaneous_um - (15.5 - 2.0 * 3e-4)).abs() < 1e-3);
+        assert!((fit.dc_gain_um_per_v - (3e-4 + 4.5 / 2.0)).abs() < 1e-3);
     }
 }

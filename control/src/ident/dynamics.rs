@@ -110,7 +110,10 @@ pub fn fit_dynamics(
     let d = arx::fit(&response, &input, ORDER).ok_or(IdentError::NoFit(
         "the ARX regression of the step response is degenerate",
     ))?;
-    let start = Params::from_roots(&arx::to_continuous(&d, c))?;
+    let roots = arx::to_continuous(&d, c).ok_or(IdentError::NoFit(
+        "the roots of the ARX model could not be computed",
+    ))?;
+    let start = Params::from_roots(&roots)?;
     let problem = StepProblem {
         response: &response,
         input: &input,

@@ -2,7 +2,10 @@
 //! Lawson and Hanson (*Solving Least Squares Problems*, 1974, ch. 23, algorithm NNLS).
 
 use super::error::IdentError;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, SVD};
+
+/// Iteration cap of the SVD (nalgebra's default is unlimited).
+const MAX_SVD_ITERATIONS: usize = 10_000;
 
 /// The solution of an NNLS problem.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,7 +52,9 @@ pub fn nnls(a: &DMatrix<f64>, b: &DVector<f64>) -> Result<NnlsSolution, IdentErr
         passive[t] = true;
         iterations += 1;
         loop {
-            let s = passive_least_squares(a, b, &passive);
+            let s = passive_least_squares(a, b, &passive).ok_or(IdentError::NoFit(
+                "the least-squares subproblem of NNLS did not converge",
+            ))?;
             let blocking: Vec<usize> = (0..n).filter(|&j| passive[j] && s[j] <= 0.0).collect();
             if blocking.is_empty() {
                 x = s;
@@ -74,20 +79,23 @@ pub fn nnls(a: &DMatrix<f64>, b: &DVector<f64>) -> Result<NnlsSolution, IdentErr
     Ok(NnlsSolution { x, iterations })
 }
 
-/// The unconstrained least-squares solution on the passive columns, zero elsewhere.
-fn passive_least_squares(a: &DMatrix<f64>, b: &DVector<f64>, passive: &[bool]) -> DVector<f64> {
+/// The unconstrained least-squares solution on the passive columns, zero elsewhere; None
+/// when the SVD does not converge within its iteration cap.
+fn passive_least_squares(
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    passive: &[bool],
+) -> Option<DVector<f64>> {
     let cols: Vec<usize> = (0..passive.len()).filter(|&j| passive[j]).collect();
     let sub = a.select_columns(cols.iter());
-    let svd = sub.svd(true, true);
+    let svd = SVD::try_new(sub, true, true, f64::EPSILON, MAX_SVD_ITERATIONS)?;
     let eps = f64::EPSILON * svd.singular_values.max() * a.nrows().max(cols.len()) as f64;
-    let z = svd
-        .solve(b, eps)
-        .unwrap_or_else(|_| DVector::zeros(cols.len()));
+    let z = svd.solve(b, eps).ok()?;
     let mut s = DVector::zeros(passive.len());
     for (k, &j) in cols.iter().enumerate() {
         s[j] = z[k];
     }
-    s
+    s.iter().all(|v| v.is_finite()).then_some(s)
 }
 
 #[cfg(test)]

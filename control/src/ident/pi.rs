@@ -132,9 +132,9 @@ pub fn fit_pi_weights(
     });
     let means: Vec<f64> = (0..n).map(|j| w.column(j).mean()).collect();
     let y_mean = rec.y_um.iter().sum::<f64>() / m as f64;
-    let mut centred = w.clone();
-    for j in 0..n {
-        centred.column_mut(j).add_scalar_mut(-means[j]);
+    let mut centred = w;
+    for (j, mean) in means.iter().enumerate() {
+        centred.column_mut(j).add_scalar_mut(-mean);
     }
     let b = DVector::from_iterator(m, rec.y_um.iter().map(|y| y - y_mean));
     let sol = nnls(&centred, &b)?;
@@ -383,7 +383,7 @@ mod tests {
     fn family_fit_recovers_a_noise_free_pi_model() {
         let (u, y) = record(truth(), PiStart::Rest);
         let fit = fit_pi_family(&u, &y, PiStart::Rest, 10, None).unwrap();
-        assert_family(&fit, truth(), 1e-6);
+        assert_family(&fit, truth(), 1e-9);
         assert!(fit.fit_rms_pct < 1e-6, "{}", fit.fit_rms_pct);
     }
 
@@ -397,7 +397,7 @@ mod tests {
             operators: 10,
         };
         let fit = fit_pi_family(&u, &y, PiStart::Periodic, 10, Some(far)).unwrap();
-        assert_family(&fit, truth(), 1e-6);
+        assert_family(&fit, truth(), 1e-9);
     }
 
     #[test]
