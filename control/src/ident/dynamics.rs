@@ -79,7 +79,7 @@ pub struct DynamicsFit {
 /// 1. Response `r[n] = y[step_index + delay + n] − y₀`, n = 0..N−1 (N from `window_s`),
 ///    with `y₀` the mean of the readings before the step reached the sensor;
 ///    normalised by its final value (mean of the last 20 % of the window).
-/// 2. ARX 3/3 on `(r, S·step)` ([`arx::fit`]), mapped to continuous time by the inverse
+/// 2. ARX 3/3 on `(r, S·step)` (equation-error least squares), mapped to continuous time by the inverse
 ///    Tustin `s = c (z − 1)/(z + 1)`.
 /// 3. Output-error least squares (Levenberg–Marquardt) of the simulated step response
 ///    `S·D̂·step`, the model discretised as `prewarp_hz` says, over

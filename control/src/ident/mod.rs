@@ -28,6 +28,7 @@ mod error;
 mod lm;
 pub mod nnls;
 pub mod pi;
+mod pi_guess;
 mod playback;
 
 pub use creep::{fit_creep, CreepConfig, CreepFit};
@@ -77,5 +78,16 @@ mod tests {
             align(&u, &y, 4),
             Err(IdentError::TooShort { name: "u_v", .. })
         ));
+    }
+
+    #[test]
+    fn results_are_serialisable() {
+        fn serialisable<T: serde::Serialize>() {}
+        serialisable::<PiFit>();
+        serialisable::<DynamicsFit>();
+        serialisable::<CreepFit>();
+        serialisable::<DynamicsConfig>();
+        serialisable::<CreepConfig>();
+        serialisable::<PiStart>();
     }
 }
