@@ -151,7 +151,7 @@ proptest! {
 
     #[test]
     fn dynamics_fit_never_panics(y in series(400), step in 0usize..500, fs in prop_oneof![Just(FS), 1.0f64..1e6, Just(f64::NAN)], window in prop_oneof![Just(0.05), -1.0f64..1.0], delay in 0usize..3, sensor in prop::option::of(1.0f64..1e5)) {
-        let config = DynamicsConfig { window_s: window, delay_samples: delay, sensor_bandwidth_hz: sensor, prewarp_hz: None };
+        let config = DynamicsConfig { window_s: window, delay_samples: delay, sensor_bandwidth_hz: sensor, prewarp_hz: None, exact_zoh: true };
         let _ = fit_dynamics(&y, fs, step, config);
     }
 

@@ -16,9 +16,14 @@ fn true_resonance(tf: &piezo_control::lti::TransferFunction) -> (f64, f64) {
 
 #[test]
 fn nominal_plant_gives_back_normalised_eq3() {
+    // The nominal plant is the controller's Tustin model: fit it as Tustin.
     let m = presets::nominal_plant();
     let y = step(&m, 10.0, STEP_INDEX, 0.05, 1);
-    let fit = fit_dynamics(&y, FS_HZ, STEP_INDEX, DynamicsConfig::default()).unwrap();
+    let tustin = DynamicsConfig {
+        exact_zoh: false,
+        ..DynamicsConfig::default()
+    };
+    let fit = fit_dynamics(&y, FS_HZ, STEP_INDEX, tustin).unwrap();
     let (f0, zeta) = true_resonance(&m.dynamics);
     assert!((f0 - 779.7).abs() < 0.1);
     assert!(
@@ -64,14 +69,25 @@ fn paper_plant_with_its_sensor_known() {
 
 #[test]
 fn paper_plant_discretisation_explains_the_remaining_resonance_error() {
-    // The paper plant realises its D by Tustin pre-warped at 780 Hz; plain inverse Tustin
-    // reads that resonance 0.5 % high (frequency warping). Assuming the plant's own
-    // discretisation removes the error.
+    // The paper plant is the exact ZOH discretisation of its D; simulating candidates by
+    // Tustin instead reads that resonance with Tustin's frequency warping (≈ 0.5 % at
+    // 780 Hz and 20 kHz), simulating them by exact ZOH removes the error.
     let m = presets::paper_plant();
     let y = step(&m, 10.0, STEP_INDEX, 0.05, 2);
+    let (f0, _) = true_resonance(&m.dynamics);
+    let tustin = DynamicsConfig {
+        sensor_bandwidth_hz: m.sensor.bandwidth_hz,
+        exact_zoh: false,
+        ..DynamicsConfig::default()
+    };
+    let warped = fit_dynamics(&y, FS_HZ, STEP_INDEX, tustin).unwrap();
+    assert!(
+        rel_err(warped.resonance_hz, f0) > 0.002,
+        "{} Hz vs {f0}",
+        warped.resonance_hz
+    );
     let config = DynamicsConfig {
         sensor_bandwidth_hz: m.sensor.bandwidth_hz,
-        prewarp_hz: m.dynamics_prewarp_hz,
         ..DynamicsConfig::default()
     };
     let fit = fit_dynamics(&y, FS_HZ, STEP_INDEX, config).unwrap();

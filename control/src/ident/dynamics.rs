@@ -4,7 +4,7 @@
 use super::arx;
 use super::error::{check_positive, check_series, IdentError};
 use super::lm::{minimise, Residuals};
-use crate::lti::{Complex, Discretisation, Filter, TfSummary, TransferFunction};
+use crate::lti::{Complex, Discretisation, Filter, TfSummary, TransferFunction, ZohModal};
 use serde::Serialize;
 use std::f64::consts::PI;
 
@@ -35,6 +35,10 @@ pub struct DynamicsConfig {
     /// the controller will realise D̂ with, so that its internal model reproduces the
     /// recorded response. None: plain Tustin, `s = 2 fs (z − 1)/(z + 1)`.
     pub prewarp_hz: Option<f64>,
+    /// Simulate candidate models by exact zero-order hold (the physics of a DAC holding u
+    /// over each period, and of the `paper` plant) in the output-error refinement; false:
+    /// by the Tustin discretisation above. The ARX start uses inverse Tustin either way.
+    pub exact_zoh: bool,
 }
 
 impl Default for DynamicsConfig {
@@ -44,6 +48,7 @@ impl Default for DynamicsConfig {
             delay_samples: 1,
             sensor_bandwidth_hz: None,
             prewarp_hz: None,
+            exact_zoh: true,
         }
     }
 }
@@ -118,6 +123,7 @@ pub fn fit_dynamics(
         response: &response,
         input: &input,
         discretisation,
+        zoh: config.exact_zoh.then_some(fs_hz),
     };
     let out = minimise(
         &problem,
@@ -295,6 +301,8 @@ struct StepProblem<'a> {
     response: &'a [f64],
     input: &'a [f64],
     discretisation: Discretisation,
+    /// Sample rate, when candidates are simulated by exact ZOH.
+    zoh: Option<f64>,
 }
 
 impl Residuals for StepProblem<'_> {
@@ -306,6 +314,16 @@ impl Residuals for StepProblem<'_> {
         let Ok(tf) = Params(p.to_vec()).tf() else {
             return false;
         };
+        if let Some(fs) = self.zoh {
+            // `hold(u[k])` is the reading one period later: the loop's one-sample delay.
+            let Ok(mut z) = ZohModal::new(&tf, fs) else {
+                return false;
+            };
+            for ((o, x), r) in out.iter_mut().zip(self.input).zip(self.response) {
+                *o = z.hold(*x) - r;
+            }
+            return true;
+        }
         let Ok(mut f) = Filter::new(&tf, self.discretisation) else {
             return false;
         };
