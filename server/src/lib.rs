@@ -1,6 +1,7 @@
 //! `piezo-lab`: the instrument. Experiments (spec → program → run → metrics → result),
 //! figures, and (to come) the realtime worker, hardware backends and the web server.
 
+pub mod exec;
 pub mod experiment;
 pub mod figure;
 pub mod instrument;

@@ -57,6 +57,24 @@ pub struct ExperimentResult {
 }
 
 impl ExperimentResult {
+    /// A result that ended without metrics: failed (with the reason) or cancelled.
+    pub fn ended(id: String, spec: Spec, state: State, error: Option<String>) -> Self {
+        let mut r = Self::done(
+            id,
+            spec,
+            Analysis {
+                metrics: Map::new(),
+                frequency_response: None,
+            },
+            0,
+            0.0,
+        );
+        r.state = state;
+        r.error = error;
+        r.progress = 0.0;
+        r
+    }
+
     /// A finished result.
     pub fn done(
         id: String,
