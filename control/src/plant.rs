@@ -97,8 +97,10 @@ pub struct Plant {
     creep: Path,
     sensor_lpf: Option<Filter>,
     quantum_um: f64,
+    inv_quantum: f64,
     noise_rms_um: f64,
     dac_lsb_v: f64,
+    inv_dac_lsb: f64,
     dac_min_v: f64,
     dac_max_v: f64,
     rng: Xoshiro256PlusPlus,
@@ -142,8 +144,18 @@ impl Plant {
             creep: Path::new(&model.creep, model.discretisation, sample_rate_hz)?,
             sensor_lpf,
             quantum_um: model.sensor.quantum_um,
+            inv_quantum: if model.sensor.quantum_um > 0.0 {
+                1.0 / model.sensor.quantum_um
+            } else {
+                0.0
+            },
             noise_rms_um: model.sensor.noise_rms_um,
             dac_lsb_v,
+            inv_dac_lsb: if dac_lsb_v > 0.0 {
+                1.0 / dac_lsb_v
+            } else {
+                0.0
+            },
             dac_min_v: min_v,
             dac_max_v: max_v,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
@@ -180,7 +192,7 @@ impl Plant {
             m += self.noise_rms_um * n;
         }
         if self.quantum_um > 0.0 {
-            m = (m / self.quantum_um).round() * self.quantum_um;
+            m = (m * self.inv_quantum).round() * self.quantum_um;
         }
         self.y_meas_um = m;
         u
@@ -192,7 +204,7 @@ impl Plant {
         let u = if u_v.is_nan() { 0.0 } else { u_v };
         let u = u.clamp(self.dac_min_v, self.dac_max_v);
         if self.dac_lsb_v > 0.0 {
-            self.dac_min_v + ((u - self.dac_min_v) / self.dac_lsb_v).round() * self.dac_lsb_v
+            self.dac_min_v + ((u - self.dac_min_v) * self.inv_dac_lsb).round() * self.dac_lsb_v
         } else {
             u
         }

@@ -10,11 +10,12 @@
 //! 5. `u = P̂⁻¹[v]` (Eq. 5);
 //!
 //! Then the worker clamps u, and `commit(u_applied)` feeds the models with what was really
-//! applied: `v_eff = P̂[u_applied]`, the inverse steps with `v_eff` (so it stays the exact
-//! inverse of the applied history), the model D̂ steps with the matching `us_eff`.
+//! applied: `v_eff = P̂[u_applied]` (the compensator re-synchronises its state when the
+//! output was clamped, see `hysteresis::Compensator`), and the model D̂ steps with the
+//! matching `us_eff`.
 
 use crate::error::{positive, Error};
-use crate::hysteresis::{PiModel, PiOperator};
+use crate::hysteresis::{Compensator, PiModel};
 use crate::lti::{Discretisation, Filter, TransferFunction};
 use serde::Serialize;
 
@@ -86,7 +87,7 @@ struct Feedback {
 
 #[derive(Debug, Clone)]
 enum Hysteresis {
-    Inverse { inv: PiOperator, fwd: PiOperator },
+    Inverse(Compensator),
     Linear { gain: f64 },
 }
 
@@ -121,10 +122,7 @@ impl Imc {
             None => (None, None),
         };
         let hysteresis = match &design.hysteresis {
-            Some(p) => Hysteresis::Inverse {
-                inv: p.inverse()?.operator(),
-                fwd: p.operator(),
-            },
+            Some(p) => Hysteresis::Inverse(Compensator::new(p)?),
             None => Hysteresis::Linear {
                 gain: positive(design.linear_gain_um_per_v, "linear_gain_um_per_v")?,
             },
@@ -171,9 +169,9 @@ impl Imc {
         } else {
             us
         };
-        match &self.hysteresis {
-            Hysteresis::Inverse { inv, .. } => inv.peek(self.v),
-            Hysteresis::Linear { gain } => self.v / gain,
+        match &mut self.hysteresis {
+            Hysteresis::Inverse(c) => c.command(self.v),
+            Hysteresis::Linear { gain } => self.v / *gain,
         }
     }
 
@@ -181,11 +179,7 @@ impl Imc {
     #[inline]
     pub fn commit(&mut self, u_applied_v: f64) {
         let v_eff = match &mut self.hysteresis {
-            Hysteresis::Inverse { inv, fwd } => {
-                let v_eff = fwd.step(u_applied_v);
-                inv.step(v_eff);
-                v_eff
-            }
+            Hysteresis::Inverse(c) => c.applied(u_applied_v),
             Hysteresis::Linear { gain } => u_applied_v * *gain,
         };
         let input = self.creep.as_ref().map(|c| c.1) == Some(CreepCompensation::Input);
@@ -205,9 +199,8 @@ impl Imc {
             fb.model.reset();
             fb.y_hat = 0.0;
         }
-        if let Hysteresis::Inverse { inv, fwd } = &mut self.hysteresis {
-            inv.reset();
-            fwd.reset();
+        if let Hysteresis::Inverse(c) = &mut self.hysteresis {
+            c.reset();
         }
         if let Some((cr, _)) = &mut self.creep {
             cr.reset();

@@ -132,64 +132,103 @@ impl PiModel {
 
     /// A runtime operator with zero initial state.
     pub fn operator(&self) -> PiOperator {
-        PiOperator {
-            thresholds: self.thresholds.clone(),
-            weights: self.weights.clone(),
-            state: vec![0.0; self.thresholds.len()],
-        }
+        PiOperator::new(&self.thresholds, &self.weights)
     }
 }
 
 /// A PI operator with its play states: the per-tick object.
 ///
-/// Thread and timing contract: `step` and `peek` are called from the realtime worker once per
-/// tick; they never allocate, lock or fail (J multiply-adds and 2J comparisons).
+/// Thread and timing contract: `step`, `peek` and `step_pending` are called from the realtime
+/// worker once per tick; they never allocate, lock or fail (J multiply-adds and 2J
+/// comparisons). States are double-buffered so that committing a pending step is a flip.
 #[derive(Debug, Clone)]
 pub struct PiOperator {
-    thresholds: Vec<f64>,
-    weights: Vec<f64>,
-    state: Vec<f64>,
+    r: Vec<f64>,
+    g: Vec<f64>,
+    /// Two state buffers; `states[cur]` is current, the other receives `step_pending`.
+    states: [Vec<f64>; 2],
+    cur: usize,
 }
 
 impl PiOperator {
+    fn new(thresholds: &[f64], weights: &[f64]) -> Self {
+        let n = thresholds.len();
+        Self {
+            r: thresholds.to_vec(),
+            g: weights.to_vec(),
+            states: [vec![0.0; n], vec![0.0; n]],
+            cur: 0,
+        }
+    }
+
     /// Advance every play operator with input `u` and return `Σ g_j w_j`.
     #[inline]
     pub fn step(&mut self, u: f64) -> f64 {
-        let mut out = 0.0;
-        for ((w, &r), &g) in self
-            .state
-            .iter_mut()
-            .zip(&self.thresholds)
-            .zip(&self.weights)
-        {
-            *w = play(u, r, *w);
-            out += g * *w;
-        }
+        let out = self.step_pending(u);
+        self.commit_pending();
         out
     }
 
     /// The output `step(u)` would give, without changing the state.
     #[inline]
     pub fn peek(&self, u: f64) -> f64 {
-        let mut out = 0.0;
-        for ((&w, &r), &g) in self.state.iter().zip(&self.thresholds).zip(&self.weights) {
-            out += g * play(u, r, w);
+        let w = &self.states[self.cur];
+        let n = w.len();
+        let (r, g) = (&self.r[..n], &self.g[..n]);
+        // The same summation order as `step_pending`, so that peek predicts step exactly.
+        let mut acc = [0.0; 4];
+        for j in 0..n {
+            acc[j & 3] += g[j] * play(u, r[j], w[j]);
         }
-        out
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
+    }
+
+    /// The output `step(u)` gives, with the new states kept aside until `commit_pending`.
+    #[inline]
+    pub fn step_pending(&mut self, u: f64) -> f64 {
+        let [a, b] = &mut self.states;
+        let (w, next) = if self.cur == 0 { (&*a, b) } else { (&*b, a) };
+        let n = w.len();
+        let (r, g, next) = (&self.r[..n], &self.g[..n], &mut next[..n]);
+        // Four partial sums: the tick is latency-bound, and one running sum would chain
+        // J dependent additions.
+        let mut acc = [0.0; 4];
+        for j in 0..n {
+            let x = play(u, r[j], w[j]);
+            next[j] = x;
+            acc[j & 3] += g[j] * x;
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
+    }
+
+    /// Make the states of the last `step_pending` current.
+    #[inline]
+    pub fn commit_pending(&mut self) {
+        self.cur ^= 1;
+    }
+
+    /// The play states `w_j`.
+    pub fn states(&self) -> Vec<f64> {
+        self.states[self.cur].clone()
+    }
+
+    /// The play states, for writing (a compensator re-synchronising after a clamp).
+    pub(crate) fn states_mut(&mut self) -> &mut [f64] {
+        &mut self.states[self.cur]
     }
 
     /// The current output `Σ g_j w_j` (no input applied).
     pub fn output(&self) -> f64 {
-        self.state
+        self.states[self.cur]
             .iter()
-            .zip(&self.weights)
+            .zip(&self.g)
             .map(|(w, g)| w * g)
             .sum()
     }
 
     /// Back to the zero initial state.
     pub fn reset(&mut self) {
-        self.state.iter_mut().for_each(|w| *w = 0.0);
+        self.states.iter_mut().for_each(|s| s.fill(0.0));
     }
 }
 

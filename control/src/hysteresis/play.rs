@@ -4,10 +4,19 @@
 /// `w(t) = max(u(t) - r, min(u(t) + r, w(t⁻)))` (PAPER-NOTES, Eq. 2's Q_ρ).
 ///
 /// Rate independent by construction: the output depends on the order of the input's
-/// values, not on their timing. Realtime safe: two comparisons.
+/// values, not on their timing. Realtime safe: two comparisons (written so that they
+/// compile to `minsd`/`maxsd`; `f64::max`'s NaN rules cost several instructions more). A NaN
+/// input leaves the state unchanged.
 #[inline(always)]
 pub fn play(u: f64, r: f64, w_prev: f64) -> f64 {
-    (u - r).max((u + r).min(w_prev))
+    let hi = u + r;
+    let lo = u - r;
+    let w = if w_prev > hi { hi } else { w_prev };
+    if w < lo {
+        lo
+    } else {
+        w
+    }
 }
 
 #[cfg(test)]
@@ -30,6 +39,11 @@ mod tests {
             w = play(u, r, w);
             assert!(w >= u - r - 1e-15 && w <= u + r + 1e-15);
         }
+    }
+
+    #[test]
+    fn nan_input_leaves_the_state_alone() {
+        assert_eq!(play(f64::NAN, 0.5, 0.25), 0.25);
     }
 
     #[test]
