@@ -117,7 +117,7 @@ fn loop_panel(p: &Program, rec: &Recording) -> Panel {
             x[..split].to_vec(),
             rec.y_um[..split].to_vec(),
             Style::Solid,
-            7,
+            5,
         ));
     }
     s.push(series(
@@ -188,7 +188,7 @@ fn bode_panels(p: &Program, r: &ExperimentResult) -> Vec<Panel> {
         vec![f[0], *f.last().unwrap_or(&f[0])],
         vec![-3.0, -3.0],
         Style::Dashed,
-        7,
+        6,
     ));
     let panel = |y_label: &str, s| Panel {
         x_label: "frequency (Hz)".into(),
