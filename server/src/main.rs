@@ -33,6 +33,49 @@ enum Command {
         #[arg(long, default_value = "sim:paper")]
         plant: String,
     },
+    /// The simulated plant on its own 20 kHz clock behind the UDP protocol (docs/HARDWARE.md).
+    SimTarget {
+        /// Address to listen on (e.g. 127.0.0.1:5555).
+        #[arg(long)]
+        listen: String,
+        /// sim:paper or sim:nominal.
+        #[arg(long, default_value = "sim:paper")]
+        plant: String,
+    },
+    /// Measure the realtime loop: period error, missed deadlines, highest rate sustained.
+    BenchRt {
+        /// Loop rate (Hz).
+        #[arg(long, default_value_t = 20_000.0)]
+        rate: f64,
+        /// Duration of the main run (s).
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// sleep, sleep-spin or spin.
+        #[arg(long, default_value = "spin")]
+        policy: String,
+        /// Ask for SCHED_FIFO.
+        #[arg(long)]
+        fifo: bool,
+    },
+}
+
+fn sim_target(listen: &str, plant: &str) -> anyhow::Result<()> {
+    let model = match PlantUri::parse(plant).map_err(anyhow::Error::msg)? {
+        PlantUri::Sim(p) => piezo_lab::rt::backend::preset_model(p),
+        PlantUri::Udp(_) => anyhow::bail!("--plant must be sim:paper or sim:nominal"),
+    };
+    piezo_lab::rt::udp::target::serve(listen, model).context("sim-target")
+}
+
+fn bench_rt(rate: f64, seconds: f64, policy: &str, fifo: bool) -> anyhow::Result<()> {
+    let policy = piezo_lab::rt::Policy::parse(policy).map_err(anyhow::Error::msg)?;
+    anyhow::ensure!(
+        (1.0..=100_000.0).contains(&rate),
+        "--rate must be 1 to 100000 Hz"
+    );
+    let report = piezo_lab::rt::bench::bench(rate, seconds, policy, fifo);
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
 }
 
 fn read_spec(path: &str) -> anyhow::Result<String> {
@@ -78,5 +121,22 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
+        Command::SimTarget { listen, plant } => report(sim_target(&listen, &plant)),
+        Command::BenchRt {
+            rate,
+            seconds,
+            policy,
+            fifo,
+        } => report(bench_rt(rate, seconds, &policy, fifo)),
+    }
+}
+
+fn report(r: anyhow::Result<()>) -> ExitCode {
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("piezo-lab: {e:#}");
+            ExitCode::from(1)
+        }
     }
 }

@@ -1,0 +1,270 @@
+//! The hardware behind one trait ([`Backend`]), and the in-process simulator
+//! ([`SimBackend`], a `piezo_control::plant::Plant`).
+//!
+//! Thread and timing contract: a backend is built off the realtime thread, moved into the
+//! worker, and from then on called only by the worker: `arm`/`disarm` between experiments
+//! (they may block, with timeouts), `read`/`write` once per tick (they never allocate, lock
+//! or log; a self-paced backend's `read` waits for the hardware's sample, bounded by its
+//! timeout). The watchdog reaches the output only through [`SafeOutput`].
+
+use piezo_control::plant::{Plant, PlantModel};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Why a backend failed: small and `Copy`, so the tick can report it without allocating.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BackendFault {
+    /// The hardware did not answer within its timeout (the number of ms).
+    Timeout(u32),
+    /// A socket or device error (the OS error number).
+    Io(i32),
+    /// The target reported fault bits (docs/HARDWARE.md).
+    Target(u32),
+    /// The target answered something the protocol does not allow.
+    Protocol,
+    /// Used before `arm` succeeded.
+    NotArmed,
+    /// Injected by a test.
+    Injected,
+}
+
+impl std::fmt::Display for BackendFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Timeout(ms) => write!(f, "the hardware was silent for more than {ms} ms"),
+            Self::Io(e) => write!(f, "I/O error: {}", std::io::Error::from_raw_os_error(*e)),
+            Self::Target(bits) => write!(
+                f,
+                "the target reported a fault ({})",
+                crate::rt::udp::protocol::fault_names(*bits)
+            ),
+            Self::Protocol => write!(f, "protocol violation by the target"),
+            Self::NotArmed => write!(f, "backend used before it was armed"),
+            Self::Injected => write!(f, "injected backend error"),
+        }
+    }
+}
+
+/// What the worker tells a backend when arming it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmConfig {
+    /// Loop rate (Hz).
+    pub rate_hz: f64,
+    /// The safe output (V).
+    pub safe_v: f64,
+    /// Seed of a simulated plant's noise (ignored by real hardware).
+    pub seed: u64,
+}
+
+/// Counters a backend keeps (lost and late packets for UDP).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BackendCounters {
+    /// Samples the hardware produced that never reached the host.
+    pub lost: u64,
+    /// Commands that reached the hardware after their tick.
+    pub late: u64,
+}
+
+/// Forces the output to the safe value from another thread (the watchdog).
+pub trait SafeOutput: Send + Sync {
+    /// Put the output at the safe value now, whatever the worker is doing.
+    fn force_safe(&self);
+}
+
+/// One piece of hardware (or its simulation).
+pub trait Backend: Send {
+    /// A short name for status and results.
+    fn name(&self) -> &'static str;
+    /// Get ready to run; returns once the hardware says it is ready (nothing is written
+    /// before). The output is then at the safe value.
+    fn arm(&mut self, cfg: &ArmConfig) -> Result<(), BackendFault>;
+    /// Stop: the hardware holds (or ramps to) the safe value and stops expecting ticks.
+    fn disarm(&mut self);
+    /// This tick's measurement (µm). A self-paced backend waits here for the hardware.
+    fn read(&mut self) -> Result<f64, BackendFault>;
+    /// Apply `u_v` (already limited) until the next tick.
+    fn write(&mut self, u_v: f64) -> Result<(), BackendFault>;
+    /// Does the hardware own the clock (then the worker does not wait for deadlines)?
+    fn paces_itself(&self) -> bool;
+    /// A latched hardware fault, if any.
+    fn fault(&self) -> Option<BackendFault>;
+    /// Lost and late packets.
+    fn counters(&self) -> BackendCounters {
+        BackendCounters::default()
+    }
+    /// A handle through which the watchdog can force the safe output.
+    fn safe_output(&self) -> Arc<dyn SafeOutput>;
+}
+
+/// Faults a test injects into a [`SimBackend`] (RELIABILITY 4, 7): each at a tick count.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Injection {
+    /// `read` fails from this tick on.
+    pub error_at: Option<u64>,
+    /// The sensor reads NaN from this tick on.
+    pub nan_at: Option<u64>,
+    /// The sensor repeats its last reading from this tick on.
+    pub freeze_at: Option<u64>,
+    /// The tick sleeps this long at this tick (a stalled worker).
+    pub stall_at: Option<(u64, Duration)>,
+}
+
+/// The output the simulated actuator really holds, visible from other threads (tests and
+/// the watchdog's forced safe value).
+#[derive(Debug, Default)]
+pub struct SimOutput {
+    applied_v: AtomicU64,
+    forced: AtomicBool,
+    safe_v: AtomicU64,
+    /// Largest |u| ever applied (V), for tests.
+    max_abs_v: AtomicU64,
+}
+
+impl SimOutput {
+    /// The voltage the actuator holds now.
+    pub fn applied_v(&self) -> f64 {
+        f64::from_bits(self.applied_v.load(Ordering::Acquire))
+    }
+    /// Has the watchdog forced the safe value?
+    pub fn forced(&self) -> bool {
+        self.forced.load(Ordering::Acquire)
+    }
+    /// Largest |u| applied so far.
+    pub fn max_abs_v(&self) -> f64 {
+        f64::from_bits(self.max_abs_v.load(Ordering::Acquire))
+    }
+    fn set(&self, u: f64) {
+        self.applied_v.store(u.to_bits(), Ordering::Release);
+        if u.abs() > self.max_abs_v() {
+            self.max_abs_v.store(u.abs().to_bits(), Ordering::Release);
+        }
+    }
+}
+
+impl SafeOutput for SimOutput {
+    fn force_safe(&self) {
+        self.forced.store(true, Ordering::Release);
+        self.applied_v
+            .store(self.safe_v.load(Ordering::Acquire), Ordering::Release);
+    }
+}
+
+/// The in-process simulator: a fresh plant at rest per experiment, seeded by the spec.
+pub struct SimBackend {
+    model: PlantModel,
+    plant: Option<Plant>,
+    tick: u64,
+    frozen_y: f64,
+    inject: Injection,
+    out: Arc<SimOutput>,
+}
+
+impl SimBackend {
+    /// A simulator of `model`; the plant is built (at rest) by `arm`.
+    pub fn new(model: PlantModel) -> Self {
+        Self {
+            model,
+            plant: None,
+            tick: 0,
+            frozen_y: 0.0,
+            inject: Injection::default(),
+            out: Arc::default(),
+        }
+    }
+
+    /// With faults to inject.
+    pub fn with_injection(mut self, inject: Injection) -> Self {
+        self.inject = inject;
+        self
+    }
+
+    /// The actuator's output as other threads see it.
+    pub fn output(&self) -> Arc<SimOutput> {
+        self.out.clone()
+    }
+}
+
+impl Backend for SimBackend {
+    fn name(&self) -> &'static str {
+        "sim"
+    }
+
+    fn arm(&mut self, cfg: &ArmConfig) -> Result<(), BackendFault> {
+        let plant =
+            Plant::new(&self.model, cfg.rate_hz, cfg.seed).map_err(|_| BackendFault::Protocol)?;
+        self.plant = Some(plant);
+        self.tick = 0;
+        self.out
+            .safe_v
+            .store(cfg.safe_v.to_bits(), Ordering::Release);
+        self.out.forced.store(false, Ordering::Release);
+        self.out.set(cfg.safe_v);
+        Ok(())
+    }
+
+    fn disarm(&mut self) {
+        if let Some(p) = &mut self.plant {
+            let safe = f64::from_bits(self.out.safe_v.load(Ordering::Acquire));
+            p.write(safe);
+            self.out.set(safe);
+        }
+    }
+
+    #[inline]
+    fn read(&mut self) -> Result<f64, BackendFault> {
+        let plant = self.plant.as_ref().ok_or(BackendFault::NotArmed)?;
+        let k = self.tick;
+        self.tick += 1;
+        if let Some((at, d)) = self.inject.stall_at {
+            if k == at {
+                std::thread::sleep(d);
+            }
+        }
+        if self.inject.error_at.is_some_and(|at| k >= at) {
+            return Err(BackendFault::Injected);
+        }
+        if self.inject.nan_at.is_some_and(|at| k >= at) {
+            return Ok(f64::NAN);
+        }
+        if self.inject.freeze_at.is_some_and(|at| k >= at) {
+            return Ok(self.frozen_y);
+        }
+        self.frozen_y = plant.read();
+        Ok(self.frozen_y)
+    }
+
+    #[inline]
+    fn write(&mut self, u_v: f64) -> Result<(), BackendFault> {
+        let plant = self.plant.as_mut().ok_or(BackendFault::NotArmed)?;
+        // After the watchdog forced the safe value, the actuator stays there.
+        let u = if self.out.forced() {
+            f64::from_bits(self.out.safe_v.load(Ordering::Acquire))
+        } else {
+            u_v
+        };
+        let applied = plant.write(u);
+        self.out.set(applied);
+        Ok(())
+    }
+
+    fn paces_itself(&self) -> bool {
+        false
+    }
+
+    fn fault(&self) -> Option<BackendFault> {
+        None
+    }
+
+    fn safe_output(&self) -> Arc<dyn SafeOutput> {
+        self.out.clone()
+    }
+}
+
+/// The plant model of a simulator preset.
+pub fn preset_model(p: crate::spec::PlantName) -> PlantModel {
+    match p {
+        crate::spec::PlantName::Paper => piezo_control::presets::paper_plant(),
+        crate::spec::PlantName::Nominal => piezo_control::presets::nominal_plant(),
+    }
+}

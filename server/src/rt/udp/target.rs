@@ -1,0 +1,145 @@
+//! `piezo-lab sim-target`: the simulated plant on its own clock behind the UDP protocol, a
+//! separate process, so that the host side is exactly what real firmware would talk to.
+//!
+//! Per target tick k (deadline `t0 + k·T`, spin-waited while polling the socket): apply the
+//! command that answered measurement k−1 if it arrived in time (else hold the previous
+//! output and count it missed), advance the plant one period, send measurement k. No
+//! command for [`HOST_TIMEOUT_TICKS`] ticks: the target goes to its safe output by itself,
+//! sends a last measurement with [`FAULT_HOST_TIMEOUT`] and waits for a new `Arm`.
+
+use super::protocol::{
+    Packet, FAULT_HOST_TIMEOUT, FAULT_SAFE_REQUESTED, HOST_TIMEOUT_TICKS, MAX_LEN,
+};
+use crate::rt::pacer::now_ns;
+use piezo_control::plant::{Plant, PlantModel};
+use std::net::{SocketAddr, UdpSocket};
+
+/// Serve forever on `listen`.
+pub fn serve(listen: &str, model: PlantModel) -> std::io::Result<()> {
+    let sock = UdpSocket::bind(listen)?;
+    eprintln!("sim-target listening on {}", sock.local_addr()?);
+    let mut buf = [0u8; MAX_LEN];
+    loop {
+        sock.set_nonblocking(false)?;
+        let (n, from) = sock.recv_from(&mut buf)?;
+        if let Some(Packet::Arm {
+            seq,
+            rate_hz,
+            safe_v,
+            seed,
+        }) = Packet::decode(&buf[..n])
+        {
+            let Ok(plant) = Plant::new(&model, rate_hz, seed) else {
+                continue;
+            };
+            send(&sock, from, Packet::Armed { seq })?;
+            run(&sock, from, plant, rate_hz, safe_v)?;
+        }
+    }
+}
+
+fn send(sock: &UdpSocket, to: SocketAddr, p: Packet) -> std::io::Result<()> {
+    let mut buf = [0u8; MAX_LEN];
+    let n = p.encode(&mut buf);
+    // A host that went away is the host-timeout's business, not an error here.
+    let _ = sock.send_to(&buf[..n], to);
+    Ok(())
+}
+
+fn run(
+    sock: &UdpSocket,
+    host: SocketAddr,
+    mut plant: Plant,
+    rate_hz: f64,
+    safe_v: f64,
+) -> std::io::Result<()> {
+    sock.set_nonblocking(true)?;
+    let period = (1e9 / rate_hz) as u64;
+    let mut u = safe_v;
+    let mut applied = plant.write(u);
+    let (mut k, mut late, mut missed, mut faults) = (0u32, 0u32, 0u32, 0u32);
+    let mut pending: Option<f64> = None;
+    let mut silent = 0u64;
+    let t0 = now_ns();
+    let mut buf = [0u8; MAX_LEN];
+    let meas = |k, y, u, faults, late, missed| Packet::Meas {
+        seq: k,
+        y_um: y,
+        u_applied_v: u,
+        faults,
+        late,
+        missed,
+    };
+    send(
+        sock,
+        host,
+        meas(k, plant.read(), applied, faults, late, missed),
+    )?;
+    loop {
+        let deadline = t0 + (u64::from(k) + 1) * period;
+        while now_ns() < deadline {
+            let Ok((n, from)) = sock.recv_from(&mut buf) else {
+                std::hint::spin_loop();
+                continue;
+            };
+            if from != host {
+                continue;
+            }
+            match Packet::decode(&buf[..n]) {
+                Some(Packet::Cmd { seq, u_v }) if seq == k => {
+                    pending = Some(u_v);
+                    silent = 0;
+                }
+                Some(Packet::Cmd { .. }) => {
+                    late += 1;
+                    silent = 0;
+                }
+                Some(Packet::Disarm) => {
+                    plant.write(safe_v);
+                    return send(sock, host, Packet::Disarmed);
+                }
+                Some(Packet::Safe) => faults |= FAULT_SAFE_REQUESTED,
+                _ => {}
+            }
+        }
+        if faults != 0 {
+            plant.write(safe_v);
+            return send(
+                sock,
+                host,
+                meas(k, plant.read(), safe_v, faults, late, missed),
+            );
+        }
+        match pending.take() {
+            Some(v) => u = v.clamp(-1e3, 1e3),
+            None => {
+                missed += 1;
+                silent += 1;
+            }
+        }
+        if silent >= HOST_TIMEOUT_TICKS {
+            faults |= FAULT_HOST_TIMEOUT;
+            plant.write(safe_v);
+            return send(
+                sock,
+                host,
+                meas(k, plant.read(), safe_v, faults, late, missed),
+            );
+        }
+        applied = plant.write(u);
+        k += 1;
+        // Deadlines this process missed: the plant moves on with the held output (as a
+        // real one would), no measurement is sent for them (the host counts them lost).
+        let behind = now_ns().saturating_sub(t0 + u64::from(k) * period) / period;
+        for _ in 0..behind {
+            applied = plant.write(u);
+            k += 1;
+            missed += 1;
+        }
+        send(
+            sock,
+            host,
+            meas(k, plant.read(), applied, faults, late, missed),
+        )?;
+    }
+}

@@ -1,0 +1,242 @@
+//! Faults injected into the worker (RELIABILITY 3–7): backend error, NaN sensor, frozen
+//! sensor, a stalled tick (→ watchdog), e-stop; faults latch until a reset; the output ends
+//! at the safe value; a spec beyond the limits is refused before anything moves; property
+//! test: nothing outside the limits is ever written, whatever the reference.
+
+use piezo_control::reference::{Reference, Shape};
+use piezo_lab::exec::{Executor, ExperimentEvent, InstrumentState};
+use piezo_lab::experiment::execute::{execute_with, prepare, RunError};
+use piezo_lab::instrument::{Instrument, PlantUri};
+use piezo_lab::rt::backend::{Injection, SimOutput};
+use piezo_lab::rt::collector::build_job;
+use piezo_lab::rt::job::{Outcome, Sample, WorkerEvent};
+use piezo_lab::rt::safety::Fault;
+use piezo_lab::rt::worker::{with_rings, Pacing};
+use piezo_lab::rt::{Policy, RtConfig, RtExecutor, SimBackend};
+use piezo_lab::spec::PlantName;
+use proptest::prelude::*;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const STEP: &str = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":0.2}"#;
+
+/// This shared 2-CPU VM misses many deadlines under a parallel build: tests that are not
+/// about the overrun limit lift it.
+fn tolerant(mut cfg: RtConfig) -> RtConfig {
+    let mut s = piezo_lab::rt::safety::SafetyConfig::for_instrument(40.0, 20_000.0);
+    s.overrun_limit = u64::MAX;
+    cfg.safety = Some(s);
+    cfg
+}
+
+fn inst() -> Instrument {
+    Instrument::new(PlantUri::Sim(PlantName::Paper))
+}
+
+fn fails_with(inject: Injection, realtime: bool) -> String {
+    let i = inst();
+    let spec = if realtime {
+        STEP.replace("}", r#","pace":"realtime"}"#)
+    } else {
+        STEP.to_string()
+    };
+    let p = prepare(&spec, &i).unwrap();
+    let mut cfg = tolerant(if realtime {
+        RtConfig::realtime()
+    } else {
+        RtConfig::fast()
+    });
+    cfg.inject = inject;
+    match execute_with(p, &i, cfg) {
+        Err(RunError::Failed(m)) => m,
+        other => panic!("expected a failure, got {:?}", other.map(|r| r.0.state)),
+    }
+}
+
+#[test]
+fn backend_error_fails_the_run() {
+    let m = fails_with(
+        Injection {
+            error_at: Some(100),
+            ..Default::default()
+        },
+        false,
+    );
+    assert!(m.contains("backend fault: injected"), "{m}");
+}
+
+#[test]
+fn nan_sensor_fails_the_run() {
+    let m = fails_with(
+        Injection {
+            nan_at: Some(1000),
+            ..Default::default()
+        },
+        false,
+    );
+    assert!(m.contains("not a number"), "{m}");
+}
+
+#[test]
+fn frozen_sensor_fails_the_run() {
+    // Frozen from the step instant on: the controller drives u while y does not move.
+    let m = fails_with(
+        Injection {
+            freeze_at: Some(0),
+            ..Default::default()
+        },
+        false,
+    );
+    assert!(m.contains("identical"), "{m}");
+}
+
+#[test]
+fn stalled_tick_trips_the_watchdog() {
+    let stall = Injection {
+        stall_at: Some((500, Duration::from_millis(300))),
+        ..Default::default()
+    };
+    let m = fails_with(stall, true);
+    assert!(m.contains("watchdog"), "{m}");
+}
+
+/// Drive a worker on this thread; every sample it wrote, and how the job ended.
+fn drive(
+    reference: Reference,
+    ticks: u64,
+    inject: Injection,
+) -> (Vec<Sample>, Outcome, Arc<SimOutput>) {
+    let i = inst();
+    let mut p = prepare(
+        r#"{"kind":"step","loop":"open","amplitude":1,"duration_s":0.01}"#,
+        &i,
+    )
+    .unwrap();
+    p.reference = reference;
+    p.ticks = ticks;
+    let mut cfg = RtConfig::fast();
+    cfg.inject = inject;
+    let mut job = build_job(1, &p, &i, &cfg);
+    let sim = SimBackend::new(piezo_control::presets::paper_plant()).with_injection(inject);
+    let out = sim.output();
+    job.backend = Some(Box::new(sim));
+    let pacing = Pacing {
+        policy: Policy::Spin,
+        spin: Duration::ZERO,
+    };
+    let (mut w, mut ends, _) = with_rings(
+        Box::new(SimBackend::new(piezo_control::presets::paper_plant())),
+        pacing,
+    );
+    w.run_job(Box::new(job));
+    let mut samples = vec![];
+    while let Ok(s) = ends.samples.pop() {
+        samples.push(s);
+    }
+    let mut outcome = None;
+    while let Ok(e) = ends.events.pop() {
+        if let WorkerEvent::Ended { outcome: o, .. } = e {
+            outcome = Some(o);
+        }
+    }
+    (samples, outcome.unwrap(), out)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    /// RELIABILITY 1, 2: whatever the reference (huge, tiny, any sign), every written
+    /// output lies within the limits and within one slew step of the previous one, and the
+    /// actuator ends at the safe value.
+    #[test]
+    fn nothing_outside_the_limits_is_written(offset in -1e6f64..1e6, amplitude in -1e6f64..1e6, f in 1.0f64..5000.0, sine in any::<bool>()) {
+        let shape = if sine { Shape::Sine { frequency_hz: f } } else { Shape::Step { at_tick: 10 } };
+        let r = Reference::new(offset, amplitude, shape, 20_000.0).unwrap();
+        let (samples, _, out) = drive(r, 400, Injection::default());
+        let lim = inst().limits;
+        let step = lim.max_slew_v_per_s / 20_000.0;
+        let mut prev = lim.safe_v;
+        for s in &samples {
+            prop_assert!(s.u_v >= lim.min_v && s.u_v <= lim.max_v, "{}", s.u_v);
+            prop_assert!((s.u_v - prev).abs() <= step * (1.0 + 1e-12));
+            prev = s.u_v;
+        }
+        prop_assert!(out.max_abs_v() <= lim.max_v.max(-lim.min_v) + 1e-9);
+        prop_assert_eq!(out.applied_v(), lim.safe_v);
+    }
+}
+
+#[test]
+fn a_fault_ramps_to_safe_at_the_slew_limit() {
+    let r = Reference::new(10.0, 0.0, Shape::Step { at_tick: 0 }, 20_000.0).unwrap();
+    let (samples, outcome, out) = drive(
+        r,
+        1000,
+        Injection {
+            nan_at: Some(500),
+            ..Default::default()
+        },
+    );
+    assert_eq!(outcome, Outcome::Failed(Fault::SensorNan));
+    assert_eq!(samples.len(), 500);
+    assert_eq!(samples.last().unwrap().u_v, 10.0);
+    assert_eq!(out.applied_v(), 0.0);
+}
+
+fn next_end(
+    rx: &mut tokio::sync::broadcast::Receiver<ExperimentEvent>,
+) -> Box<piezo_lab::experiment::ExperimentResult> {
+    loop {
+        match rx.blocking_recv().unwrap() {
+            ExperimentEvent::Finished { result, .. } | ExperimentEvent::Ended { result, .. } => {
+                return result
+            }
+            ExperimentEvent::Started { .. } => {}
+        }
+    }
+}
+
+#[test]
+fn estop_latches_until_reset_and_cancel_ends_cancelled() {
+    let i = inst();
+    let exec = RtExecutor::start(i.clone(), tolerant(RtConfig::fast())).unwrap();
+    let mut rx = exec.events();
+    let long =
+        r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":3000,"pace":"realtime"}"#;
+    exec.submit("a".into(), prepare(long, &i).unwrap()).unwrap();
+    let t = Instant::now();
+    while exec.status().state != InstrumentState::Running {
+        assert!(t.elapsed() < Duration::from_secs(5));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(exec.cancel("a"));
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, piezo_lab::experiment::State::Cancelled);
+    assert_eq!(exec.status().state, InstrumentState::Idle);
+
+    exec.submit("b".into(), prepare(long, &i).unwrap()).unwrap();
+    while exec.status().state != InstrumentState::Running {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    exec.estop();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, piezo_lab::experiment::State::Failed);
+    assert_eq!(r.error.as_deref(), Some("emergency stop"));
+    assert!(matches!(exec.status().state, InstrumentState::Fault(_)));
+    assert!(exec.submit("c".into(), prepare(STEP, &i).unwrap()).is_err());
+    exec.reset().unwrap();
+    exec.submit("d".into(), prepare(STEP, &i).unwrap()).unwrap();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, piezo_lab::experiment::State::Done);
+}
+
+#[test]
+fn a_spec_beyond_the_limits_is_refused_before_anything_moves() {
+    let i = inst();
+    for spec in [
+        r#"{"kind":"step","loop":"open","amplitude":40}"#,
+        r#"{"kind":"step","loop":"closed","amplitude":80}"#,
+    ] {
+        let e = prepare(spec, &i).unwrap_err();
+        assert_eq!(e.field, "amplitude", "{e}");
+    }
+}

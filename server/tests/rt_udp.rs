@@ -1,0 +1,151 @@
+//! Hardware in the loop over UDP on 127.0.0.1 against a real `piezo-lab sim-target` child
+//! process: the step settles as it does in process; killing the target mid-run fails the
+//! run within a second with a reason; the target goes safe by itself when the host falls
+//! silent.
+
+use piezo_lab::experiment::execute::{execute_with, prepare, RunError};
+use piezo_lab::instrument::{Instrument, PlantUri};
+use piezo_lab::rt::udp::protocol::{Packet, FAULT_HOST_TIMEOUT, MAX_LEN};
+use piezo_lab::rt::RtConfig;
+use piezo_lab::spec::PlantName;
+use std::net::UdpSocket;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+struct Target(Child, String);
+impl Drop for Target {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn target() -> Target {
+    let addr = format!("127.0.0.1:{}", free_port());
+    let child = Command::new(env!("CARGO_BIN_EXE_piezo-lab"))
+        .args(["sim-target", "--listen", &addr, "--plant", "sim:paper"])
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    Target(child, addr)
+}
+
+fn tolerant() -> RtConfig {
+    let mut cfg = RtConfig::realtime();
+    let mut s = piezo_lab::rt::safety::SafetyConfig::for_instrument(40.0, 20_000.0);
+    s.overrun_limit = u64::MAX; // lost/late packets are counted, not judged, here
+    cfg.safety = Some(s);
+    cfg
+}
+
+const STEP: &str = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":0.5}"#;
+
+fn metric(r: &piezo_lab::experiment::ExperimentResult, m: &str) -> f64 {
+    r.metrics[m].as_f64().unwrap()
+}
+
+#[test]
+fn a_step_over_udp_settles_as_in_process() {
+    let t = target();
+    let hw = Instrument::new(PlantUri::Udp(t.1.clone()));
+    let (r, rec) = execute_with(prepare(STEP, &hw).unwrap(), &hw, tolerant()).unwrap();
+    let sim = Instrument::new(PlantUri::Sim(PlantName::Paper));
+    let (f, _) = execute_with(prepare(STEP, &sim).unwrap(), &sim, RtConfig::fast()).unwrap();
+    assert!(r.timing.is_some());
+    assert_eq!(rec.len() as u64, r.samples);
+    // Tolerance argument: on time, the target applies command k at tick k+1 exactly as the
+    // in-process loop does (same plant, same seed: identical samples). A late or lost command
+    // holds the previous output one period longer, an extra delay in the loop; on this shared
+    // VM under load that happens to a few % of the ticks and adds overshoot. So: the same
+    // final value (0.2 µm), settled within the 5 % band, within 3× the in-process time.
+    assert!(
+        (metric(&r, "y_final") - metric(&f, "y_final")).abs() < 0.2,
+        "{:?} vs {:?}",
+        r.metrics,
+        f.metrics
+    );
+    assert!(
+        (metric(&r, "settling_time_s") - metric(&f, "settling_time_s")).abs() < 0.005,
+        "{:?} vs {:?}",
+        r.metrics,
+        f.metrics
+    );
+}
+
+#[test]
+fn killing_the_target_fails_the_run_within_a_second() {
+    let mut t = target();
+    let hw = Instrument::new(PlantUri::Udp(t.1.clone()));
+    let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
+    let p = prepare(long, &hw).unwrap();
+    let run = std::thread::spawn(move || {
+        let r = execute_with(p, &hw, tolerant());
+        (r, Instant::now())
+    });
+    std::thread::sleep(Duration::from_millis(700));
+    t.0.kill().unwrap();
+    let killed = Instant::now();
+    let (r, ended) = run.join().unwrap();
+    assert!(ended.duration_since(killed) < Duration::from_secs(1));
+    match r {
+        Err(RunError::Failed(m)) => assert!(m.contains("backend fault"), "{m}"),
+        other => panic!("expected a failure, got {:?}", other.map(|r| r.0.state)),
+    }
+}
+
+#[test]
+fn the_target_goes_safe_when_the_host_falls_silent() {
+    let t = target();
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.connect(&t.1).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let mut buf = [0u8; MAX_LEN];
+    let n = Packet::Arm {
+        seq: 1,
+        rate_hz: 20_000.0,
+        safe_v: 0.0,
+        seed: 1,
+    }
+    .encode(&mut buf);
+    sock.send(&buf[..n]).unwrap();
+    // Answer 200 measurements with 5 V, then fall silent.
+    let mut answered = 0;
+    while answered < 200 {
+        let n = sock.recv(&mut buf).unwrap();
+        if let Some(Packet::Meas { seq, .. }) = Packet::decode(&buf[..n]) {
+            let m = Packet::Cmd { seq, u_v: 5.0 }.encode(&mut buf);
+            sock.send(&buf[..m]).unwrap();
+            answered += 1;
+        }
+    }
+    let silent = Instant::now();
+    let last = loop {
+        let n = sock.recv(&mut buf).unwrap();
+        if let Some(p @ Packet::Meas { faults, .. }) = Packet::decode(&buf[..n]) {
+            if faults != 0 {
+                break Some(p);
+            }
+        }
+    };
+    assert!(silent.elapsed() < Duration::from_millis(300));
+    match last {
+        Some(Packet::Meas {
+            faults,
+            u_applied_v,
+            ..
+        }) => {
+            assert_eq!(faults & FAULT_HOST_TIMEOUT, FAULT_HOST_TIMEOUT);
+            assert_eq!(u_applied_v, 0.0);
+        }
+        other => panic!("{other:?}"),
+    }
+}
