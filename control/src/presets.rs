@@ -145,6 +145,58 @@ pub fn paper_plant_with(p: PaperParams) -> PlantModel {
     }
 }
 
+/// Multiplicative departures of a plant from `paper` (robustness studies): 1 everywhere is
+/// the `paper` plant itself ([`PlantPerturbation::NONE`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PlantPerturbation {
+    /// Factor on the resonance's natural frequency ω_n (Eq. 3's √2.4e7 rad/s).
+    pub resonance_scale: f64,
+    /// Factor on the resonance's damping ratio ζ (Eq. 3's 48.93/(2ω_n)).
+    pub damping_scale: f64,
+    /// Factor on every PI weight g_j (the loop's height, not its shape).
+    pub hysteresis_weight_scale: f64,
+    /// Factor on the creep path Cr (on top of [`PaperParams::creep_scale`]).
+    pub creep_scale: f64,
+    /// Factor on the sensor's noise RMS.
+    pub noise_scale: f64,
+}
+
+impl PlantPerturbation {
+    /// No departure: the `paper` plant.
+    pub const NONE: Self = Self {
+        resonance_scale: 1.0,
+        damping_scale: 1.0,
+        hysteresis_weight_scale: 1.0,
+        creep_scale: 1.0,
+        noise_scale: 1.0,
+    };
+}
+
+/// The `paper` plant with parameters `p`, perturbed by `q`. With
+/// [`PlantPerturbation::NONE`] this is exactly [`paper_plant_with`]`(p)`.
+pub fn paper_plant_perturbed(
+    p: PaperParams,
+    q: PlantPerturbation,
+) -> Result<PlantModel, crate::Error> {
+    let mut m = paper_plant_with(p);
+    if q == PlantPerturbation::NONE {
+        return Ok(m);
+    }
+    let (wn, zeta) = (2.4e7f64.sqrt(), 48.93 / (2.0 * 2.4e7f64.sqrt()));
+    let (wn, zeta) = (wn * q.resonance_scale, zeta * q.damping_scale);
+    let mut zeros = vec![Complex::new(-4005.0, 0.0)];
+    zeros.extend(quadratic_roots(5441.0, 3.4e7));
+    let mut poles = vec![Complex::new(-p.real_pole_rad_s, 0.0)];
+    poles.extend(quadratic_roots(2.0 * zeta * wn, wn * wn));
+    m.dynamics = TransferFunction::from_zpk(zeros, poles, 1.0)?
+        .normalised()?
+        .0;
+    m.hysteresis = m.hysteresis.scaled(q.hysteresis_weight_scale)?;
+    m.creep = creep_scaled(p.creep_scale * q.creep_scale);
+    m.sensor.noise_rms_um *= q.noise_scale;
+    Ok(m)
+}
+
 /// A plant by preset name (`"paper"` or `"nominal"`).
 pub fn plant(name: &str) -> Option<PlantModel> {
     match name {
@@ -211,5 +263,33 @@ mod tests {
     #[test]
     fn eq4_dc_gain() {
         assert!((crhat().dc_gain().unwrap() - 0.15625).abs() < 1e-15);
+    }
+
+    #[test]
+    fn perturbation_none_is_the_paper_plant_and_knobs_act() {
+        let p = PaperParams::CALIBRATED;
+        assert_eq!(
+            paper_plant_perturbed(p, PlantPerturbation::NONE).unwrap(),
+            paper_plant()
+        );
+        let q = PlantPerturbation {
+            resonance_scale: 1.05,
+            damping_scale: 2.0,
+            hysteresis_weight_scale: 0.8,
+            creep_scale: 0.5,
+            noise_scale: 4.0,
+        };
+        let m = paper_plant_perturbed(p, q).unwrap();
+        let base = paper_plant();
+        let res = |d: &TransferFunction| d.modes().into_iter().find(|m| m.damping < 0.1).unwrap();
+        let (a, b) = (res(&m.dynamics), res(&base.dynamics));
+        assert!((a.frequency_hz / b.frequency_hz - 1.05).abs() < 1e-9);
+        assert!((a.damping / b.damping - 2.0).abs() < 1e-9);
+        assert!((m.dynamics.dc_gain().unwrap() - 1.0).abs() < 1e-12);
+        let phi = |x: &PlantModel| x.hysteresis.loading_curve(10.0);
+        assert!((phi(&m) / phi(&base) - 0.8).abs() < 1e-12);
+        let dc = |x: &PlantModel| x.creep.dc_gain().unwrap();
+        assert!((dc(&m) / dc(&base) - 0.5).abs() < 1e-12);
+        assert!((m.sensor.noise_rms_um - 4.0 * base.sensor.noise_rms_um).abs() < 1e-15);
     }
 }

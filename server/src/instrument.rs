@@ -1,9 +1,11 @@
 //! The instrument's configuration: sample rate, output and displacement limits, the plant
 //! it drives, and the models its controllers use.
 
+use crate::experiment::program::ControllerModels;
 use crate::spec::PlantName;
 use piezo_control::limits::OutputLimits;
 use piezo_control::presets;
+use std::sync::Arc;
 
 /// Where the instrument's plant is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -55,6 +57,9 @@ pub struct Instrument {
     pub displacement_limit_um: f64,
     /// Default gabarit settling time (s): the paper's 15 ms.
     pub tr_s: f64,
+    /// The model set identified on this plant, selected by a spec's `"models":
+    /// "identified"`; None until an identification has run.
+    pub identified_models: Option<Arc<ControllerModels>>,
 }
 
 impl Instrument {
@@ -77,7 +82,14 @@ impl Instrument {
             },
             displacement_limit_um: 40.0,
             tr_s: 0.015,
+            identified_models: None,
         }
+    }
+
+    /// The same instrument, its controllers able to use `models` (`"models": "identified"`).
+    pub fn with_identified_models(mut self, models: ControllerModels) -> Self {
+        self.identified_models = Some(Arc::new(models));
+        self
     }
 
     /// Does this instrument drive hardware (not the in-process simulator)?

@@ -64,6 +64,18 @@ pub enum PlantName {
     Nominal,
 }
 
+/// Which models the controllers use (extension of API.md's spec: `"models"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelsName {
+    /// The paper's models: normalised Eq. 3, Eq. 4 and the preset PI (the default).
+    #[default]
+    Paper,
+    /// The model set identified on this instrument's plant (`piezo-lab reproduce`, or the
+    /// identification experiments); refused when the instrument holds none.
+    Identified,
+}
+
 /// Fast (as fast as the CPU allows, sim only) or realtime pacing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -96,6 +108,8 @@ pub struct RawSpec {
     pub tr_s: Option<f64>,
     /// Extension: the seed of the simulated sensor noise (default 1).
     pub seed: Option<u64>,
+    /// Extension: the controller's models, `"paper"` (default) or `"identified"`.
+    pub models: Option<ModelsName>,
 }
 
 /// A spec with every default resolved and every range checked.
@@ -128,6 +142,8 @@ pub struct Spec {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tr_s: Option<f64>,
     pub seed: u64,
+    /// The controller's models (open loop: recorded, unused).
+    pub models: ModelsName,
 }
 
 /// A spec that is refused: the field and what is wrong with it.
@@ -255,9 +271,21 @@ impl RawSpec {
             points: None,
             tr_s: uses_imc.then(|| tr_s.unwrap_or(inst.tr_s)),
             seed: self.seed.unwrap_or(1),
+            models: self.models_for(inst)?,
         };
         self.kind_fields(inst, &mut spec)?;
         Ok(spec)
+    }
+
+    fn models_for(&self, inst: &Instrument) -> Result<ModelsName, SpecError> {
+        let m = self.models.unwrap_or_default();
+        if m == ModelsName::Identified && inst.identified_models.is_none() {
+            return Err(err(
+                "models",
+                "\"identified\": this instrument holds no identified model set yet (run the identification first, e.g. `piezo-lab reproduce`)",
+            ));
+        }
+        Ok(m)
     }
 
     fn creep_for(

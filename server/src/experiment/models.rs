@@ -30,6 +30,7 @@ fn plant_model(p: &Program) -> Value {
 fn controller(p: &Program) -> Value {
     let m = &p.models;
     let mut c = json!({
+        "source": p.spec.models,
         "dhat": m.dynamics.summary(),
         "dhat_as_printed_dc_gain": presets::dhat_as_printed().dc_gain(),
         "dhat_normalisation_factor": m.dynamics_normalisation,

@@ -2,7 +2,9 @@
 //! off the realtime thread.
 
 use crate::instrument::Instrument;
-use crate::spec::{ControllerName, CreepName, Kind, LoopKind, PlantName, Spec, SpecError};
+use crate::spec::{
+    ControllerName, CreepName, Kind, LoopKind, ModelsName, PlantName, Spec, SpecError,
+};
 use piezo_control::controller::{Controller, CreepCompensation, Imc, ImcDesign, Pid, PidDesign};
 use piezo_control::limits::Limiter;
 use piezo_control::lti::TransferFunction;
@@ -17,7 +19,8 @@ pub const PID_GAIN_MARGIN_DB: f64 = 10.0;
 /// Residual transient allowed when a Bode point starts measuring (relative).
 pub const BODE_SETTLE_TOLERANCE: f64 = 1e-3;
 
-/// The models the controllers use: the paper's (normalised Eq. 3, Eq. 4, the preset PI).
+/// The models the controllers use: the paper's (normalised Eq. 3, Eq. 4, the preset PI) by
+/// default, or a set identified on the plant ([`ControllerModels::identified`]).
 #[derive(Debug, Clone)]
 pub struct ControllerModels {
     /// D̂, normalised.
@@ -46,6 +49,26 @@ impl ControllerModels {
             hysteresis,
             linear_gain_um_per_v,
         }
+    }
+
+    /// Models identified from data: D̂ (normalised here if it is not already; the factor
+    /// applied is kept), Ĉr and P̂. P̂ must be invertible (first threshold 0) and D̂ must
+    /// have a finite non-zero DC gain.
+    pub fn identified(
+        dynamics: &TransferFunction,
+        creep: TransferFunction,
+        hysteresis: piezo_control::hysteresis::PiModel,
+    ) -> Result<Self, piezo_control::Error> {
+        let (dynamics, dynamics_normalisation) = dynamics.normalised()?;
+        hysteresis.inverse()?;
+        let linear_gain_um_per_v = hysteresis.loading_curve(10.0) / 10.0;
+        Ok(Self {
+            dynamics,
+            dynamics_normalisation,
+            creep,
+            hysteresis,
+            linear_gain_um_per_v,
+        })
     }
 }
 
@@ -82,10 +105,29 @@ fn internal(e: piezo_control::Error) -> SpecError {
 }
 
 impl Program {
-    /// Build the program of a validated spec.
+    /// Build the program of a validated spec, with the models its `models` field selects:
+    /// the paper's, or the instrument's identified set.
     pub fn build(spec: &Spec, inst: &Instrument) -> Result<Self, SpecError> {
+        let models = match (spec.models, &inst.identified_models) {
+            (ModelsName::Paper, _) => ControllerModels::paper(),
+            (ModelsName::Identified, Some(m)) => (**m).clone(),
+            (ModelsName::Identified, None) => {
+                return Err(SpecError {
+                    field: "models".into(),
+                    message: "\"identified\": this instrument holds no identified model set".into(),
+                })
+            }
+        };
+        Self::build_with_models(spec, inst, models)
+    }
+
+    /// Build the program of a validated spec with the given controller models.
+    pub fn build_with_models(
+        spec: &Spec,
+        inst: &Instrument,
+        models: ControllerModels,
+    ) -> Result<Self, SpecError> {
         let fs = inst.sample_rate_hz;
-        let models = ControllerModels::paper();
         let controller = build_controller(spec, &models, fs).map_err(internal)?;
         let (shape, ticks, step_tick, sweep) = layout(spec, &models, fs).map_err(internal)?;
         spec.check_duration(ticks as f64 / fs)?;
@@ -107,6 +149,14 @@ impl Program {
             plant,
             models,
         })
+    }
+
+    /// The same program on another simulated plant (robustness studies: a plant perturbed
+    /// from a preset while the controller keeps its models). Everything else, the sweep
+    /// layout included, is unchanged.
+    pub fn with_plant(mut self, plant: PlantModel) -> Self {
+        self.plant = Some(plant);
+        self
     }
 
     /// Plant time the program covers (s).
