@@ -5,4 +5,5 @@ pub mod exec;
 pub mod experiment;
 pub mod figure;
 pub mod instrument;
+pub mod report;
 pub mod spec;

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use piezo_lab::experiment::execute::{execute, prepare, RunError};
 use piezo_lab::experiment::figures;
 use piezo_lab::instrument::{Instrument, PlantUri};
+use piezo_lab::report;
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -33,6 +34,45 @@ enum Command {
         #[arg(long, default_value = "sim:paper")]
         plant: String,
     },
+    /// Reproduce the paper: identify the plant, run every experiment of the paper, a
+    /// controller comparison and a robustness study; write report.html, report.md,
+    /// report.json and the figures; print the JSON summary.
+    Reproduce {
+        /// Directory of the report.
+        #[arg(long, default_value = "piezo-lab-report")]
+        out: PathBuf,
+        /// Creep window of the long experiments (s); the paper's is 600.
+        #[arg(long, default_value_t = 600.0)]
+        creep_s: f64,
+        /// Worker threads (the results do not depend on it).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
+}
+
+fn reproduce(out: PathBuf, creep_s: f64, threads: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1.0..=3600.0).contains(&creep_s),
+        "--creep-s must lie between 1 and 3600 s, got {creep_s}"
+    );
+    let inst = Instrument::new(PlantUri::Sim(piezo_lab::spec::PlantName::Paper));
+    let config = report::ReportConfig {
+        creep_s,
+        threads: threads.max(1),
+        ..report::ReportConfig::default()
+    };
+    let progress = |f: f64, what: &str| eprintln!("[{:5.1} %] {what}", f * 100.0);
+    let rep = report::reproduce_with(&inst, &out, &config, &progress)?;
+    eprintln!(
+        "piezo-lab: report written to {} in {:.1} s",
+        out.join("report.html").display(),
+        rep.wall_time_s
+    );
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&report::summary_json(&rep))?
+    );
+    Ok(())
 }
 
 fn read_spec(path: &str) -> anyhow::Result<String> {
@@ -75,6 +115,17 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("piezo-lab: {e}");
+                ExitCode::from(1)
+            }
+        },
+        Command::Reproduce {
+            out,
+            creep_s,
+            threads,
+        } => match reproduce(out, creep_s, threads) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("piezo-lab: {e:#}");
                 ExitCode::from(1)
             }
         },

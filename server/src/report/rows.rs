@@ -1,0 +1,186 @@
+//! The paper's table (PAPER-NOTES, "What the paper states"): every row's stated value, the
+//! prediction of the paper's equations ([`super::predict`]) and the measurement.
+
+use super::identify::Identified;
+use super::predict::Predictions;
+use super::suite::{find, Run};
+use super::table::{Row, RowSpec, Tolerance};
+use anyhow::Result;
+
+fn abs(a: f64) -> Tolerance {
+    Tolerance::Absolute { abs: a }
+}
+
+/// Build the rows from the suite's runs.
+pub fn rows(runs: &[Run], p: &Predictions, id: &Identified) -> Result<Vec<Row>> {
+    let m = |key: &str, name: &str| -> Result<Option<f64>> { Ok(find(runs, key)?.metric(name)) };
+    let creep_abs = |key: &str| -> Result<Option<f64>> { Ok(m(key, "creep_pct")?.map(f64::abs)) };
+    let specs = vec![
+        RowSpec {
+            id: "dhat_dc_gain",
+            quantity: "D̂(0), Eq. 3 as printed",
+            unit: "",
+            source: "Sec. II-C: \"D(0) = 1\"; Eq. 3",
+            stated: Some(1.0),
+            predicted: Some(p.dhat_dc_gain),
+            measured: None,
+            tolerance: abs(0.01),
+            note: Some("Eq. 3 as printed gives 0.9215; the instrument divides by it. The identification normalises D̂(0) = 1 by construction (the static gain is P's), so there is no measured value"),
+        },
+        RowSpec {
+            id: "dhat_resonance_hz",
+            quantity: "resonance of D̂",
+            unit: "Hz",
+            source: "Eq. 3 (poles s² + 48.93 s + 2.4e7)",
+            stated: None,
+            predicted: Some(p.dhat_resonance_hz),
+            measured: Some(id.resonance_hz),
+            tolerance: Tolerance::Relative { rel: 0.02 },
+            note: Some("measured = identified from the 10 V step; the paper states no number beside Eq. 3"),
+        },
+        RowSpec {
+            id: "fig3a_amplitude_um",
+            quantity: "open-loop output amplitude, 10 V sine at 0.1 Hz",
+            unit: "µm",
+            source: "Fig. 3(a)",
+            stated: Some(28.0),
+            predicted: None,
+            measured: m("fig3a", "amplitude_um")?,
+            tolerance: abs(1.0),
+            note: Some("the paper prints no PI parameters, so its equations predict nothing here; the simulated `paper` plant was calibrated to this stated figure (agreement by construction)"),
+        },
+        RowSpec {
+            id: "fig3a_hysteresis_pct",
+            quantity: "open-loop hysteresis h/H, 10 V sine at 0.1 Hz",
+            unit: "%",
+            source: "Fig. 3(a): 8 µm / 56 µm",
+            stated: Some(14.3),
+            predicted: None,
+            measured: m("fig3a", "hysteresis_pct")?,
+            tolerance: abs(1.0),
+            note: Some("no PI parameters in the paper; the `paper` plant was calibrated to this figure (agreement by construction)"),
+        },
+        RowSpec {
+            id: "fig3b_overshoot_pct",
+            quantity: "open-loop overshoot, 10 V step",
+            unit: "%",
+            source: "Fig. 3(b)",
+            stated: Some(35.0),
+            predicted: Some(p.dhat_overshoot_pct),
+            measured: m("fig3b", "overshoot_pct")?,
+            tolerance: abs(3.0),
+            note: Some("normalised Eq. 3 overshoots ≈ 50 %; the `paper` plant moves Eq. 3's real pole (2197 → 1541 rad/s) to give the stated 35 % (calibrated: agreement by construction)"),
+        },
+        RowSpec {
+            id: "fig3c_creep_pct",
+            quantity: "open-loop creep, 10 V step, 10 min, % of the 0.5 s value",
+            unit: "%",
+            source: "Fig. 3(c): 6.3 µm / 28 µm",
+            stated: Some(22.5),
+            predicted: Some(p.eq4_creep_pct),
+            measured: m("fig3c", "creep_pct")?,
+            tolerance: abs(2.0),
+            note: Some("Eq. 4 (DC gain 0.156 µm/V) gives about a quarter of the stated creep; the `paper` plant scales Eq. 4 by 4.39 to match (calibrated: agreement by construction)"),
+        },
+        RowSpec {
+            id: "fig6a_settling_time_s",
+            quantity: "NR-IMC 23 µm step, 5 % settling time",
+            unit: "s",
+            source: "Fig. 6(a); tr = 15 ms",
+            stated: Some(0.015),
+            predicted: Some(p.w_settling_time_s),
+            measured: m("fig6a", "settling_time_s")?,
+            tolerance: abs(0.003),
+            note: Some("predicted = W's τ·ln 20 = 14.98 ms; measured includes the loop's one-sample delay"),
+        },
+        RowSpec {
+            id: "fig6a_overshoot_pct",
+            quantity: "NR-IMC 23 µm step, overshoot",
+            unit: "%",
+            source: "Fig. 6(a): \"no overshoot\"",
+            stated: Some(0.0),
+            predicted: Some(p.w_overshoot_pct),
+            measured: m("fig6a", "overshoot_pct")?,
+            tolerance: abs(2.0),
+            note: None,
+        },
+        RowSpec {
+            id: "fig6b_bandwidth_hz",
+            quantity: "NR-IMC closed-loop −3 dB bandwidth",
+            unit: "Hz",
+            source: "Fig. 6(b): 113 Hz",
+            stated: Some(113.0),
+            predicted: Some(p.w_bandwidth_hz),
+            measured: m("fig6b", "bandwidth_hz")?,
+            tolerance: Tolerance::Relative { rel: 0.15 },
+            note: Some("W = 1/(1 + (tr/3)s) with tr = 15 ms has its −3 dB point at √(10^0.3 − 1)·3/(2π tr) ≈ 31.8 Hz; 113 Hz would need tr ≈ 4.2 ms. The paper's tr and its bandwidth are inconsistent"),
+        },
+        RowSpec {
+            id: "fig6b_peak_gain_db",
+            quantity: "NR-IMC closed-loop largest gain (relative to 1 Hz)",
+            unit: "dB",
+            source: "Fig. 6(b): \"no resonance\"",
+            stated: Some(0.0),
+            predicted: Some(p.w_peak_gain_db),
+            measured: m("fig6b", "peak_gain_db")?,
+            tolerance: abs(1.0),
+            note: None,
+        },
+        RowSpec {
+            id: "closed_hysteresis_pct",
+            quantity: "NR-IMC loop width, 0.1 Hz sine 2–22 µm",
+            unit: "%",
+            source: "abstract: \"< 1 %\"",
+            stated: Some(1.0),
+            predicted: Some(p.w_hysteresis_pct),
+            measured: m("closed_sine", "hysteresis_pct")?,
+            tolerance: Tolerance::AtMost,
+            note: Some("predicted = the loop of y = W·yr (phase lag of W at 0.1 Hz): sin(2π·0.1·τ)"),
+        },
+        RowSpec {
+            id: "closed_creep_pct",
+            quantity: "NR-IMC creep (|·|), 23 µm step, 10 min",
+            unit: "%",
+            source: "abstract: creep removed",
+            stated: Some(0.0),
+            predicted: Some(0.0),
+            measured: creep_abs("closed_creep")?,
+            tolerance: abs(0.5),
+            note: Some("creep compensation `input` (the instrument's default)"),
+        },
+        RowSpec {
+            id: "ablation_creep_input_pct",
+            quantity: "NR-IMC, creep compensation `input`: creep of y (|·|), 10 min",
+            unit: "%",
+            source: "not in the paper (the instrument's structure)",
+            stated: None,
+            predicted: Some(0.0),
+            measured: creep_abs("closed_creep")?,
+            tolerance: abs(0.5),
+            note: Some("cancels Ĉr·u before the inverse: the physical output has no creep"),
+        },
+        RowSpec {
+            id: "ablation_creep_output_pct",
+            quantity: "NR-IMC, creep compensation `output` (Eq. 6): creep of y (|·|), 10 min",
+            unit: "%",
+            source: "Eq. 6; abstract: creep removed",
+            stated: Some(0.0),
+            predicted: Some(p.eq6_output_creep_pct),
+            measured: creep_abs("ablation_output")?,
+            tolerance: abs(0.5),
+            note: Some("Eq. 6 regulates o = y − Ĉr·u, so the modelled creep Ĉr·u stays in the physical output y"),
+        },
+        RowSpec {
+            id: "ablation_creep_none_pct",
+            quantity: "NR-IMC, no creep compensation: creep of y (|·|), 10 min",
+            unit: "%",
+            source: "not in the paper",
+            stated: None,
+            predicted: Some(0.0),
+            measured: creep_abs("ablation_none")?,
+            tolerance: abs(0.5),
+            note: Some("creep left to the IMC's disturbance rejection (1 − W): removed at steady state"),
+        },
+    ];
+    Ok(specs.into_iter().map(Row::new).collect())
+}
