@@ -19,11 +19,11 @@ pub const SINE_AMPLITUDE_UM: f64 = 10.0;
 /// linear gain of P̂ (the secant φ̂(10 V)/10 V), the naive calibration of an open-loop user.
 pub const CONTROLLERS: [(&str, &str); 6] = [
     ("open loop", "open"),
-    ("inverse (P̂⁻¹ + creep, feedforward)", "inverse"),
-    ("IMC (no compensation)", "imc"),
+    ("inverse feedforward", "inverse"),
+    ("IMC, no compensation", "imc"),
     ("PID", "pid"),
-    ("NR-IMC (paper's models)", "nrimc"),
-    ("NR-IMC (identified models)", "nrimc_identified"),
+    ("NR-IMC", "nrimc"),
+    ("NR-IMC, identified", "nrimc_identified"),
 ];
 
 /// µm per V of the open-loop calibration.

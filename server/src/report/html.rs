@@ -22,7 +22,8 @@ td.n{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 .ok{background:#e3f4e1;color:#155d1a;font-weight:600}
 .bad{background:#fbe3e0;color:#9b1c12;font-weight:600}
 .na{color:#999}
-td.note{color:#444;font-size:12.5px;max-width:360px}
+td.note{color:#444;font-size:12.5px;min-width:300px}
+td.q{max-width:260px}
 code{font:13px "DejaVu Sans Mono",monospace;background:#f1f1ec;padding:1px 4px;border-radius:3px}
 figure{margin:26px 0;background:#fff;border:1px solid #e2e2dc;border-radius:8px;padding:10px}
 figure img{width:100%;height:auto;display:block}
@@ -60,7 +61,7 @@ fn flag(v: Option<bool>) -> String {
 
 fn row(r: &Row) -> String {
     format!(
-        "<tr><td><b>{}</b><br><code>{}</code><br><small>{}</small></td><td>{}</td><td class=n>{}</td><td class=n>{}</td><td class=n>{}</td><td>{}</td>{}{}<td class=note>{}</td></tr>",
+        "<tr><td class=q><b>{}</b><br><code>{}</code><br><small>{}</small></td><td>{}</td><td class=n>{}</td><td class=n>{}</td><td class=n>{}</td><td>{}</td>{}{}<td class=note>{}</td></tr>",
         esc(&r.quantity), r.id, esc(&r.source), esc(&r.unit), num(r.stated), num(r.predicted), num(r.measured),
         esc(&r.tolerance_text), flag(r.predicted_agrees), flag(r.agrees), esc(r.note.as_deref().unwrap_or(""))
     )

@@ -103,10 +103,10 @@ impl Row {
         let predicted_agrees = s.tolerance.agrees(stated, predicted);
         let mut note: Vec<String> = s.note.map(String::from).into_iter().collect();
         if predicted_agrees == Some(false) {
-            note.push("the paper's own equations do not give the stated value".into());
+            note.push("predicted ≠ stated".into());
         }
         if agrees == Some(false) {
-            note.push("the instrument does not measure the stated value".into());
+            note.push("measured ≠ stated".into());
         }
         Self {
             id: s.id.into(),
@@ -188,7 +188,10 @@ mod tests {
         );
         assert_eq!((r.agrees, r.predicted_agrees), (Some(false), Some(false)));
         let n = r.note.unwrap();
-        assert!(n.contains("equations") && n.contains("instrument"), "{n}");
+        assert!(
+            n.contains("predicted ≠ stated") && n.contains("measured ≠ stated"),
+            "{n}"
+        );
         let ok = spec(
             Some(0.0),
             Some(0.0),
