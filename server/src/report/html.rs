@@ -32,10 +32,22 @@ ul.notes li{margin-bottom:6px}
 "#;
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
+    let e = s
+        .replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
-        .replace('"', "&quot;")
+        .replace('"', "&quot;");
+    // `name` → <code>name</code>, as in the Markdown.
+    e.split('`')
+        .enumerate()
+        .map(|(i, part)| {
+            if i % 2 == 1 {
+                format!("<code>{part}</code>")
+            } else {
+                part.to_string()
+            }
+        })
+        .collect()
 }
 
 /// A number for the table: up to 4 significant digits, "—" for none.
@@ -270,6 +282,11 @@ mod tests {
         ] {
             assert_eq!(base64(i.as_bytes()), o);
         }
+    }
+
+    #[test]
+    fn escapes_and_code_spans() {
+        assert_eq!(esc("a < b & `c`"), "a &lt; b &amp; <code>c</code>");
     }
 
     #[test]
