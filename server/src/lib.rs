@@ -5,5 +5,6 @@ pub mod exec;
 pub mod experiment;
 pub mod figure;
 pub mod instrument;
+pub mod report;
 pub mod rt;
 pub mod spec;

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use piezo_lab::experiment::execute::{execute, prepare, RunError};
 use piezo_lab::experiment::figures;
 use piezo_lab::instrument::{Instrument, PlantUri};
+use piezo_lab::report;
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -57,6 +58,20 @@ enum Command {
         #[arg(long)]
         fifo: bool,
     },
+    /// Reproduce the paper: identify the plant, run every experiment of the paper, a
+    /// controller comparison and a robustness study; write report.html, report.md,
+    /// report.json and the figures; print the JSON summary.
+    Reproduce {
+        /// Directory of the report.
+        #[arg(long, default_value = "piezo-lab-report")]
+        out: PathBuf,
+        /// Creep window of the long experiments (s); the paper's is 600.
+        #[arg(long, default_value_t = 600.0)]
+        creep_s: f64,
+        /// Worker threads (the results do not depend on it).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
 }
 
 fn sim_target(listen: &str, plant: &str) -> anyhow::Result<()> {
@@ -75,6 +90,31 @@ fn bench_rt(rate: f64, seconds: f64, policy: &str, fifo: bool) -> anyhow::Result
     );
     let report = piezo_lab::rt::bench::bench(rate, seconds, policy, fifo);
     println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn reproduce(out: PathBuf, creep_s: f64, threads: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1.0..=3600.0).contains(&creep_s),
+        "--creep-s must lie between 1 and 3600 s, got {creep_s}"
+    );
+    let inst = Instrument::new(PlantUri::Sim(piezo_lab::spec::PlantName::Paper));
+    let config = report::ReportConfig {
+        creep_s,
+        threads: threads.max(1),
+        ..report::ReportConfig::default()
+    };
+    let progress = |f: f64, what: &str| eprintln!("[{:5.1} %] {what}", f * 100.0);
+    let rep = report::reproduce_with(&inst, &out, &config, &progress)?;
+    eprintln!(
+        "piezo-lab: report written to {} in {:.1} s",
+        out.join("report.html").display(),
+        rep.wall_time_s
+    );
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&report::summary_json(&rep))?
+    );
     Ok(())
 }
 
@@ -121,17 +161,22 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
-        Command::SimTarget { listen, plant } => report(sim_target(&listen, &plant)),
+        Command::SimTarget { listen, plant } => exit_code(sim_target(&listen, &plant)),
         Command::BenchRt {
             rate,
             seconds,
             policy,
             fifo,
-        } => report(bench_rt(rate, seconds, &policy, fifo)),
+        } => exit_code(bench_rt(rate, seconds, &policy, fifo)),
+        Command::Reproduce {
+            out,
+            creep_s,
+            threads,
+        } => exit_code(reproduce(out, creep_s, threads)),
     }
 }
 
-fn report(r: anyhow::Result<()>) -> ExitCode {
+fn exit_code(r: anyhow::Result<()>) -> ExitCode {
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
