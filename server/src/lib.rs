@@ -6,3 +6,5 @@ pub mod experiment;
 pub mod figure;
 pub mod instrument;
 pub mod spec;
+pub mod store;
+pub mod web;

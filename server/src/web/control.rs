@@ -1,0 +1,114 @@
+//! The instrument as a whole: health, emergency stop, reset, and the paper suite.
+
+use super::app::AppState;
+use super::error::AppError;
+use super::openapi::{ErrorBody, Health, StateBody};
+use crate::exec::InstrumentState;
+use axum::extract::{Path, State};
+use axum::Json;
+use utoipa_axum::{router::OpenApiRouter, routes};
+
+/// The routes of this resource.
+pub fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(health))
+        .routes(routes!(stop))
+        .routes(routes!(reset))
+        .routes(routes!(reproduce))
+        .routes(routes!(report))
+        .routes(routes!(report_html))
+}
+
+/// API.md's three states (`armed` is reported as `running`: the output is live).
+pub fn state_name(s: &InstrumentState) -> (&'static str, Option<String>) {
+    match s {
+        InstrumentState::Idle => ("idle", None),
+        InstrumentState::Armed | InstrumentState::Running => ("running", None),
+        InstrumentState::Fault(r) => ("fault", Some(r.clone())),
+    }
+}
+
+/// Health and the worker's state; needs no token.
+#[utoipa::path(get, path = "/api/health", tag = "instrument",
+    responses((status = 200, description = "the instrument", body = Health)))]
+async fn health(State(st): State<AppState>) -> Json<Health> {
+    let s = st.exec.status();
+    let (state, fault) = state_name(&s.state);
+    Json(Health {
+        status: "ok".into(),
+        plant: st.inst.plant.to_string(),
+        rate_hz: s.rate_hz,
+        state: state.into(),
+        fault,
+        running: s.running,
+        progress: s.progress,
+        queued: s.queued,
+        overruns: s.overruns,
+        dropped_samples: s.dropped_samples,
+        realtime: s.realtime,
+        version: env!("CARGO_PKG_VERSION").into(),
+    })
+}
+
+/// Emergency stop: output to the safe value now; `fault` until a reset. Queued experiments
+/// are failed.
+#[utoipa::path(post, path = "/api/stop", tag = "instrument",
+    responses((status = 200, description = "stopped, in fault", body = StateBody)))]
+async fn stop(State(st): State<AppState>) -> Result<Json<StateBody>, AppError> {
+    st.exec.estop();
+    tracing::warn!("emergency stop");
+    let running = st.exec.status().running;
+    st.db(move |s| {
+        let mut n = 0;
+        for doc in s.list()? {
+            let id = doc["id"].as_str().unwrap_or_default().to_string();
+            if doc["state"] == "queued" && running.as_deref() != Some(id.as_str()) {
+                n += usize::from(s.transition(
+                    &id,
+                    &["queued"],
+                    "failed",
+                    Some("emergency stop"),
+                )?);
+            }
+        }
+        Ok(n)
+    })
+    .await?;
+    Ok(Json(StateBody::of(&st)))
+}
+
+/// Clear a latched fault.
+#[utoipa::path(post, path = "/api/reset", tag = "instrument",
+    responses((status = 200, description = "reset", body = StateBody),
+              (status = 409, description = "cannot reset now", body = ErrorBody)))]
+async fn reset(State(st): State<AppState>) -> Result<Json<StateBody>, AppError> {
+    st.exec.reset().map_err(AppError::Conflict)?;
+    tracing::info!("reset");
+    Ok(Json(StateBody::of(&st)))
+}
+
+const NO_SUITE: &str = "reproduce: the paper suite is not available over REST yet; \
+                        run `piezo-lab reproduce --out DIR` on the command line";
+
+/// Queue the paper suite (not available over REST yet: 501).
+#[utoipa::path(post, path = "/api/reproduce", tag = "reports",
+    responses((status = 501, description = "not available yet", body = ErrorBody)))]
+async fn reproduce() -> AppError {
+    AppError::NotImplemented(NO_SUITE.into())
+}
+
+/// A report of the paper suite (not available over REST yet: 501).
+#[utoipa::path(get, path = "/api/reports/{id}", tag = "reports",
+    params(("id" = String, Path, description = "report id")),
+    responses((status = 501, description = "not available yet", body = ErrorBody)))]
+async fn report(Path(_id): Path<String>) -> AppError {
+    AppError::NotImplemented(NO_SUITE.into())
+}
+
+/// A report as HTML (not available over REST yet: 501).
+#[utoipa::path(get, path = "/api/reports/{id}/report.html", tag = "reports",
+    params(("id" = String, Path, description = "report id")),
+    responses((status = 501, description = "not available yet", body = ErrorBody)))]
+async fn report_html(Path(_id): Path<String>) -> AppError {
+    AppError::NotImplemented(NO_SUITE.into())
+}

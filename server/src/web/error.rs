@@ -1,0 +1,108 @@
+//! The one error type of the HTTP API: clients get a status and a message naming what was
+//! wrong with their input (`{ "error", "field" }`); internal causes go to the log only.
+
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde_json::json;
+
+/// An API error.
+#[derive(Debug)]
+pub enum AppError {
+    /// 400: the input is wrong; `field` names the offending field.
+    BadRequest { field: String, message: String },
+    /// 401: no or a wrong token.
+    Unauthorized,
+    /// 403: refused (foreign Host or Origin).
+    Forbidden(String),
+    /// 404: no such thing.
+    NotFound(String),
+    /// 409: not in a state that allows it.
+    Conflict(String),
+    /// 413: the body is larger than the limit.
+    TooLarge(usize),
+    /// 415: the body is not JSON.
+    UnsupportedMedia,
+    /// 429: the queue is full.
+    QueueFull(String),
+    /// 501: not available yet.
+    NotImplemented(String),
+    /// 500: something failed inside; the cause is logged, the client gets `context`.
+    Internal {
+        context: &'static str,
+        cause: String,
+    },
+}
+
+impl AppError {
+    /// A 400 naming `field`.
+    pub fn bad(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::BadRequest {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// A 500 whose cause is only logged.
+    pub fn internal(context: &'static str, cause: impl std::fmt::Display) -> Self {
+        Self::Internal {
+            context,
+            cause: cause.to_string(),
+        }
+    }
+
+    /// The status code.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            Self::BadRequest { .. } => StatusCode::BAD_REQUEST,
+            Self::Unauthorized => StatusCode::UNAUTHORIZED,
+            Self::Forbidden(_) => StatusCode::FORBIDDEN,
+            Self::NotFound(_) => StatusCode::NOT_FOUND,
+            Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::UnsupportedMedia => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::QueueFull(_) => StatusCode::TOO_MANY_REQUESTS,
+            Self::NotImplemented(_) => StatusCode::NOT_IMPLEMENTED,
+            Self::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+}
+
+impl IntoResponse for AppError {
+    fn into_response(self) -> Response {
+        let status = self.status();
+        let body = match self {
+            Self::BadRequest { field, message } => {
+                let error = if message.starts_with(&field) {
+                    message
+                } else {
+                    format!("{field}: {message}")
+                };
+                json!({ "error": error, "field": field })
+            }
+            Self::Unauthorized => json!({
+                "error": "token: missing or wrong; open the URL printed at start \
+                          (…/?token=T) or send Authorization: Bearer T"
+            }),
+            Self::Forbidden(m) | Self::NotFound(m) | Self::Conflict(m) => json!({ "error": m }),
+            Self::QueueFull(m) | Self::NotImplemented(m) => json!({ "error": m }),
+            Self::TooLarge(limit) => json!({
+                "error": format!("body: larger than the limit of {limit} bytes")
+            }),
+            Self::UnsupportedMedia => json!({
+                "error": "content-type: the body must be JSON (application/json)"
+            }),
+            Self::Internal { context, cause } => {
+                tracing::error!(%cause, "{context}");
+                json!({ "error": format!("{context}: internal error (see the server log)") })
+            }
+        };
+        (status, Json(body)).into_response()
+    }
+}
+
+impl From<crate::store::StoreError> for AppError {
+    fn from(e: crate::store::StoreError) -> Self {
+        Self::internal("storage", e)
+    }
+}
