@@ -8,3 +8,5 @@ pub mod instrument;
 pub mod report;
 pub mod rt;
 pub mod spec;
+pub mod store;
+pub mod web;
