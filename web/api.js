@@ -29,6 +29,8 @@ export const api = {
   cancel: (id) => call('POST', `/api/experiments/${id}/cancel`),
   stop: () => call('POST', '/api/stop'),
   reset: () => call('POST', '/api/reset'),
+  reproduce: () => call('POST', '/api/reproduce'),
+  report: (id) => call('GET', `/api/reports/${id}`),
   csv: async (id) => {
     const r = await fetch(`/api/experiments/${id}/data.csv`, { credentials: 'same-origin' });
     if (!r.ok) throw new ApiError(r.status, null);

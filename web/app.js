@@ -3,6 +3,7 @@
 import { api, ApiError } from './api.js';
 import { Scope, connect } from './scope.js';
 import { parseCsv, timeSeries, loop, bode } from './charts.js';
+import { initReproduce } from './reproduce.js';
 
 const $ = (s, r = document) => r.querySelector(s);
 const $$ = (s, r = document) => [...r.querySelectorAll(s)];
@@ -284,5 +285,6 @@ connect({ onMessage, onLink: (s) => { $('#link').textContent = s; } });
 (function frame() { scope.draw(); requestAnimationFrame(frame); })();
 pollHealth();
 refresh();
+initReproduce();
 setInterval(pollHealth, 1000);
 setInterval(refresh, 700);

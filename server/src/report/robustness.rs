@@ -75,6 +75,7 @@ pub fn jobs() -> Result<Vec<Job>> {
             .map_err(|e| anyhow!("robustness case {i}: {e}"))?;
         let job = |key: String, spec| Job {
             plant: Some(plant.clone()),
+            may_fail: true,
             ..Job::new(key, spec)
         };
         v.push(job(
@@ -150,7 +151,12 @@ pub fn study(runs: &[Run], tr_s: f64) -> Result<Robustness> {
             breaks: false,
             reason: None,
         };
-        let why = verdict(&c, tr_s);
+        let mut why = verdict(&c, tr_s);
+        for r in [st, si] {
+            if let Some(e) = &r.result.error {
+                why.push(format!("{}: the instrument stopped it ({e})", r.key));
+            }
+        }
         c.breaks = !why.is_empty();
         c.reason = c.breaks.then(|| why.join(", "));
         cases_out.push(c);

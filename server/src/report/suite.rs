@@ -2,8 +2,8 @@
 //! on a few worker threads, with progress reported from the calling thread and results in
 //! job order whatever the scheduling (every run is deterministic: fixed seeds).
 
-use crate::experiment::execute::{execute, prepare};
-use crate::experiment::{ExperimentResult, Recording};
+use crate::experiment::execute::{execute, prepare, RunError};
+use crate::experiment::{ExperimentResult, Recording, State};
 use crate::instrument::Instrument;
 use crate::spec::Spec;
 use anyhow::{anyhow, Context, Result};
@@ -28,6 +28,9 @@ pub struct Job {
     pub plant: Option<PlantModel>,
     /// Keep the full-rate recording (identification needs it).
     pub keep_full: bool,
+    /// A run that fails (a safety trip on a perturbed plant) is a result, not an error of
+    /// the batch: its `Run` carries the failed result and an empty trace.
+    pub may_fail: bool,
 }
 
 impl Job {
@@ -38,6 +41,7 @@ impl Job {
             spec,
             plant: None,
             keep_full: false,
+            may_fail: false,
         }
     }
 
@@ -140,7 +144,16 @@ fn run_one(job: &Job, inst: &Instrument) -> Result<Run> {
         program = program.with_plant(p.clone());
     }
     let (spec, step_tick) = (program.spec.clone(), program.step_tick);
-    let (result, rec) = execute(program, inst).with_context(|| job.key.clone())?;
+    let fs = program.sample_rate_hz;
+    let (result, rec) = match execute(program, inst) {
+        Ok(done) => done,
+        Err(RunError::Failed(why)) if job.may_fail => {
+            let failed =
+                ExperimentResult::ended(String::new(), spec.clone(), State::Failed, Some(why));
+            (failed, Recording::with_capacity(fs, 0))
+        }
+        Err(e) => return Err(anyhow!(e)).with_context(|| job.key.clone()),
+    };
     Ok(Run {
         key: job.key.clone(),
         spec,

@@ -78,7 +78,12 @@ impl Store {
         self.db.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Where the recording of `id` lives.
+    /// Where the paper reports live (one folder per report id).
+    pub fn reports_dir(&self) -> PathBuf {
+        self.dir.join("reports")
+    }
+
+    /// Where the recording of experiment `id` lives.
     pub fn recording_path(&self, id: &str) -> PathBuf {
         self.dir.join("recordings").join(format!("{id}.bin"))
     }

@@ -1,10 +1,11 @@
-//! The instrument as a whole: health, emergency stop, reset, and the paper suite.
+//! The instrument as a whole: health, emergency stop, reset, and (routed here, made in
+//! `reports.rs`) the paper suite.
 
 use super::app::AppState;
 use super::error::AppError;
 use super::openapi::{ErrorBody, Health, StateBody};
 use crate::exec::InstrumentState;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::Json;
 use utoipa_axum::{router::OpenApiRouter, routes};
 
@@ -14,9 +15,9 @@ pub fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(health))
         .routes(routes!(stop))
         .routes(routes!(reset))
-        .routes(routes!(reproduce))
-        .routes(routes!(report))
-        .routes(routes!(report_html))
+        .routes(routes!(super::reports::reproduce))
+        .routes(routes!(super::reports::report))
+        .routes(routes!(super::reports::report_html))
 }
 
 /// API.md's three states (`armed` is reported as `running`: the output is live).
@@ -85,30 +86,4 @@ async fn reset(State(st): State<AppState>) -> Result<Json<StateBody>, AppError> 
     st.exec.reset().map_err(AppError::Conflict)?;
     tracing::info!("reset");
     Ok(Json(StateBody::of(&st)))
-}
-
-const NO_SUITE: &str = "reproduce: the paper suite is not available over REST yet; \
-                        run `piezo-lab reproduce --out DIR` on the command line";
-
-/// Queue the paper suite (not available over REST yet: 501).
-#[utoipa::path(post, path = "/api/reproduce", tag = "reports",
-    responses((status = 501, description = "not available yet", body = ErrorBody)))]
-async fn reproduce() -> AppError {
-    AppError::NotImplemented(NO_SUITE.into())
-}
-
-/// A report of the paper suite (not available over REST yet: 501).
-#[utoipa::path(get, path = "/api/reports/{id}", tag = "reports",
-    params(("id" = String, Path, description = "report id")),
-    responses((status = 501, description = "not available yet", body = ErrorBody)))]
-async fn report(Path(_id): Path<String>) -> AppError {
-    AppError::NotImplemented(NO_SUITE.into())
-}
-
-/// A report as HTML (not available over REST yet: 501).
-#[utoipa::path(get, path = "/api/reports/{id}/report.html", tag = "reports",
-    params(("id" = String, Path, description = "report id")),
-    responses((status = 501, description = "not available yet", body = ErrorBody)))]
-async fn report_html(Path(_id): Path<String>) -> AppError {
-    AppError::NotImplemented(NO_SUITE.into())
 }

@@ -9,5 +9,6 @@ pub mod error;
 pub mod experiments;
 pub mod openapi;
 pub mod recorder;
+pub mod reports;
 pub mod serve;
 pub mod telemetry;
