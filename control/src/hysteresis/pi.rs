@@ -136,6 +136,23 @@ impl PiModel {
     }
 }
 
+/// `Σ g_j x_j` with four partial sums (`acc[j mod 4]`), combined as `(a0 + a1) + (a2 + a3)`.
+#[inline(always)]
+fn dot4(g: &[f64], x: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let mut gc = g.chunks_exact(4);
+    let mut xc = x.chunks_exact(4);
+    for (gs, xs) in (&mut gc).zip(&mut xc) {
+        for k in 0..4 {
+            acc[k] += gs[k] * xs[k];
+        }
+    }
+    for (k, (gi, xi)) in gc.remainder().iter().zip(xc.remainder()).enumerate() {
+        acc[k] += gi * xi;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
 /// A PI operator with its play states: the per-tick object.
 ///
 /// Thread and timing contract: `step`, `peek` and `step_pending` are called from the realtime
@@ -189,16 +206,13 @@ impl PiOperator {
         let [a, b] = &mut self.states;
         let (w, next) = if self.cur == 0 { (&*a, b) } else { (&*b, a) };
         let n = w.len();
-        let (r, g, next) = (&self.r[..n], &self.g[..n], &mut next[..n]);
-        // Four partial sums: the tick is latency-bound, and one running sum would chain
-        // J dependent additions.
-        let mut acc = [0.0; 4];
+        let (r, next) = (&self.r[..n], &mut next[..n]);
+        // Two plain loops (element-wise plays, then a dot product with four partial sums)
+        // vectorise and keep the tick's dependency chain short.
         for j in 0..n {
-            let x = play(u, r[j], w[j]);
-            next[j] = x;
-            acc[j & 3] += g[j] * x;
+            next[j] = play(u, r[j], w[j]);
         }
-        (acc[0] + acc[1]) + (acc[2] + acc[3])
+        dot4(&self.g[..n], next)
     }
 
     /// Make the states of the last `step_pending` current.
