@@ -258,8 +258,11 @@ async fn bad_input_is_refused_naming_the_field_and_never_kills_the_server() {
         .unwrap();
     assert_eq!(r.status(), 400);
     assert!(r.text().await.unwrap().contains("rate_hz"));
-    let r = auth(c.post(s.url("/api/reproduce"))).send().await.unwrap();
-    assert_eq!(r.status(), 501);
+    let r = auth(c.get(s.url("/api/reports/nope")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404);
     assert_eq!(
         c.get(s.url("/api/health")).send().await.unwrap().status(),
         200

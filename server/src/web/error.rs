@@ -25,8 +25,6 @@ pub enum AppError {
     UnsupportedMedia,
     /// 429: the queue is full.
     QueueFull(String),
-    /// 501: not available yet.
-    NotImplemented(String),
     /// 500: something failed inside; the cause is logged, the client gets `context`.
     Internal {
         context: &'static str,
@@ -62,7 +60,6 @@ impl AppError {
             Self::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMedia => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::QueueFull(_) => StatusCode::TOO_MANY_REQUESTS,
-            Self::NotImplemented(_) => StatusCode::NOT_IMPLEMENTED,
             Self::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -85,7 +82,7 @@ impl IntoResponse for AppError {
                           (…/?token=T) or send Authorization: Bearer T"
             }),
             Self::Forbidden(m) | Self::NotFound(m) | Self::Conflict(m) => json!({ "error": m }),
-            Self::QueueFull(m) | Self::NotImplemented(m) => json!({ "error": m }),
+            Self::QueueFull(m) => json!({ "error": m }),
             Self::TooLarge(limit) => json!({
                 "error": format!("body: larger than the limit of {limit} bytes")
             }),
