@@ -122,3 +122,18 @@ test('a Bode sweep and a sine show their views; e-stop puts the instrument in fa
   await page.click('#reset');
   await page.waitForSelector('#state.idle');
 });
+
+test('the paper suite runs from the panel: progress, then the table with disagreements flagged', async () => {
+  await page.click('#reproduce');
+  await page.waitForSelector('#reproduce-status .progress');
+  await page.screenshot({ path: join(artifacts, 'panel-reproduce-running.png'), fullPage: true });
+  const rows = page.locator('[data-testid=reproduce-rows] tbody tr');
+  await rows.first().waitFor({ timeout: 600000 });
+  assert.ok(await rows.count() >= 14, 'every row of the paper table');
+  // The paper's 113 Hz against W's 31.8 Hz is flagged, not hidden.
+  const bw = page.locator('[data-testid=reproduce-rows] tbody tr', { hasText: 'bandwidth' });
+  assert.match(await bw.first().textContent(), /113/);
+  assert.ok(await page.locator('[data-testid=reproduce-rows] td.bad').count() > 0);
+  assert.ok(await page.locator('#reproduce-status a[href$="report.html"]').count() === 1);
+  await page.screenshot({ path: join(artifacts, 'panel-reproduce.png'), fullPage: true });
+});
