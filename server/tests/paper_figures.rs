@@ -2,7 +2,7 @@
 //! through the instrument's one path (spec → program → run → metrics), compared with closed
 //! forms (nominal plant) or with the figures the paper states (`paper` plant, calibrated).
 
-use piezo_control::lti::{Complex, TransferFunction};
+use piezo_control::lti::Complex;
 use piezo_control::presets;
 use piezo_lab::experiment::execute::{execute, prepare};
 use piezo_lab::instrument::{Instrument, PlantUri};
@@ -20,25 +20,6 @@ fn metric(r: &Value, name: &str) -> f64 {
     r["metrics"][name]
         .as_f64()
         .unwrap_or_else(|| panic!("metric {name} missing in {}", r["metrics"]))
-}
-
-/// Step response of a stable, proper H(s) with simple poles in closed form:
-/// y(t) = H(0) + Σ_i Res(H, p_i) e^{p_i t} / p_i.
-fn step_closed_form(h: &TransferFunction, t: f64) -> f64 {
-    let mut y = Complex::new(h.dc_gain().unwrap(), 0.0);
-    for (i, p) in h.poles().iter().enumerate() {
-        let num: Complex<f64> = h.zeros().iter().map(|z| p - z).product();
-        let den: Complex<f64> = h
-            .poles()
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(_, q)| p - q)
-            .product();
-        let res = num * h.zpk_gain() / den;
-        y += res * (p * t).exp() / p;
-    }
-    y.re
 }
 
 /// Unit-step response of the Tustin discretisation of num/den (descending powers of s),
@@ -154,7 +135,7 @@ fn nominal_open_loop_shows_normalised_eq3() {
     // the metrics' definitions applied to it.
     let n = 50_000;
     let y: Vec<f64> = (0..=n)
-        .map(|k| step_closed_form(&d, 0.05 * k as f64 / n as f64))
+        .map(|k| d.step_response(0.05 * k as f64 / n as f64))
         .collect();
     let tail = &y[n - n / 10..];
     let y_final = tail.iter().sum::<f64>() / tail.len() as f64;

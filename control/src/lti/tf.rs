@@ -182,6 +182,24 @@ impl TransferFunction {
         }
     }
 
+    /// The unit-step response at `t_s` in closed form, for simple, non-zero poles:
+    /// `y(t) = H(0) + Σ_i Res(H, p_i) e^{p_i t} / p_i`. NaN when H(0) is infinite.
+    pub fn step_response(&self, t_s: f64) -> f64 {
+        let mut y = Complex::new(self.dc_gain().unwrap_or(f64::NAN), 0.0);
+        for (i, p) in self.poles.iter().enumerate() {
+            let num: Complex<f64> = self.zeros.iter().map(|z| p - z).product();
+            let den: Complex<f64> = self
+                .poles
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, q)| p - q)
+                .product();
+            y += num * self.gain / den * (p * t_s).exp() / p;
+        }
+        y.re
+    }
+
     /// The modes of the poles, slowest first.
     pub fn modes(&self) -> Vec<Mode> {
         let mut m: Vec<Mode> = self
@@ -354,6 +372,14 @@ mod tests {
         assert!(close(h.response_hz(780.0).norm(), 100.0, 1e-9));
         assert!(close(h.dc_gain().unwrap(), 1.0, 1e-12));
         assert!(close(h.slowest_decay_rate(0.0).unwrap(), 0.005 * wn, 1e-9));
+    }
+
+    #[test]
+    fn step_response_of_a_first_order_lag() {
+        let h = TransferFunction::first_order_lowpass(0.005).unwrap();
+        for t in [0.0, 0.001, 0.005, 0.02] {
+            assert!((h.step_response(t) - (1.0 - (-t / 0.005f64).exp())).abs() < 1e-14);
+        }
     }
 
     #[test]

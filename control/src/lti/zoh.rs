@@ -141,23 +141,6 @@ mod tests {
     use super::*;
     use crate::presets;
 
-    /// y(t) = H(0) + Σ Res(H, p) e^{pt}/p for a unit step: the continuous oracle.
-    fn step_closed_form(h: &TransferFunction, t: f64) -> f64 {
-        let mut y = Complex::new(h.dc_gain().unwrap(), 0.0);
-        for (i, p) in h.poles().iter().enumerate() {
-            let num: Complex<f64> = h.zeros().iter().map(|z| p - z).product();
-            let den: Complex<f64> = h
-                .poles()
-                .iter()
-                .enumerate()
-                .filter(|(j, _)| *j != i)
-                .map(|(_, q)| p - q)
-                .product();
-            y += num * h.zpk_gain() / den * (p * t).exp() / p;
-        }
-        y.re
-    }
-
     #[test]
     fn step_response_is_exact_at_the_samples() {
         // Normalised Eq. 3: resonance, real pole, biproper.
@@ -166,7 +149,7 @@ mod tests {
         let mut z = ZohModal::new(&d, fs).unwrap();
         for k in 1..=2000 {
             let y = z.hold(1.0);
-            let exact = step_closed_form(&d, k as f64 / fs);
+            let exact = d.step_response(k as f64 / fs);
             assert!((y - exact).abs() < 1e-11, "k = {k}: {y} vs {exact}");
         }
     }
@@ -182,7 +165,7 @@ mod tests {
         for _ in 0..n {
             y = z.hold(1.0);
         }
-        let exact = step_closed_form(&cr, n as f64 / fs);
+        let exact = cr.step_response(n as f64 / fs);
         assert!((y - exact).abs() < 1e-12, "{y} vs {exact}");
     }
 

@@ -4,7 +4,7 @@
 //! Every prediction applies the same metric definitions (API.md) as the measurements.
 
 use piezo_control::controller::gabarit;
-use piezo_control::lti::{Complex, TransferFunction};
+use piezo_control::lti::TransferFunction;
 use piezo_control::metrics;
 use piezo_control::presets;
 use serde::Serialize;
@@ -13,22 +13,10 @@ use std::f64::consts::PI;
 /// Rate at which closed forms are sampled to apply the metric definitions (Hz).
 pub const ORACLE_RATE_HZ: f64 = 200_000.0;
 
-/// Step response of a stable proper H(s) with simple poles:
-/// `y(t) = H(0) + Σ_i Res(H/s, p_i) e^{p_i t}`, `Res(H/s, p_i) = Res(H, p_i)/p_i`.
+/// Step response of a stable proper H(s) with simple poles, in closed form
+/// (`TransferFunction::step_response`).
 pub fn step_response(h: &TransferFunction, t_s: f64) -> f64 {
-    let mut y = Complex::new(h.dc_gain().unwrap_or(f64::NAN), 0.0);
-    for (i, p) in h.poles().iter().enumerate() {
-        let num: Complex<f64> = h.zeros().iter().map(|z| p - z).product();
-        let den: Complex<f64> = h
-            .poles()
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(_, q)| p - q)
-            .product();
-        y += num * h.zpk_gain() / den * (p * t_s).exp() / p;
-    }
-    y.re
+    h.step_response(t_s)
 }
 
 /// The step metrics (API.md) of H's closed-form unit step over `window_s`.
