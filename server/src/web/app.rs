@@ -20,7 +20,7 @@ pub const BODY_LIMIT: usize = 64 * 1024;
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
-    /// Runs the experiments (the thread executor or the realtime worker).
+    /// Runs the experiments (the realtime worker).
     pub exec: Arc<dyn Executor>,
     /// Results and recordings.
     pub store: Arc<Store>,
