@@ -202,7 +202,7 @@ pub fn run_all(
                 }
             };
             done += jobs[j].weight();
-            progress(from + (to - from) * done / total, &jobs[j].key);
+            progress((from + (to - from) * done / total).min(to), &jobs[j].key);
             out[j] = Some(run);
         }
         Ok(())
