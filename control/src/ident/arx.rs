@@ -46,12 +46,10 @@ pub(crate) fn fit(y: &[f64], x: &[f64], order: usize) -> Option<DiscreteModel> {
     if theta.iter().any(|v| !v.is_finite()) {
         return None;
     }
+    let (a_tail, b) = theta.as_slice().split_at(order);
     let mut a = vec![1.0];
-    a.extend(theta.iter().take(order));
-    Some(DiscreteModel {
-        a,
-        b: theta.iter().skip(order).copied().collect(),
-    })
+    a.extend_from_slice(a_tail);
+    Some(DiscreteModel { a, b: b.to_vec() })
 }
 
 /// A continuous model as zeros, poles (rad/s) and its DC gain.
