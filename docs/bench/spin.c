@@ -1,13 +1,15 @@
 /* The plain C spin loop the realtime worker is compared with (docs/PERFORMANCE.md):
  * absolute deadlines k*T on CLOCK_MONOTONIC, spin until each, a deadline whose successor
  * has passed too counts as missed (same rule as the worker's pacer), lateness of the ticks
- * that ran in a histogram of 1 us bins.
+ * that ran in a histogram of 1 us bins; miss events = waits that missed at least one deadline.
+ * Pinned and mlockall'd like the worker; it does no work per tick.
  * Build: gcc -O2 -o spin spin.c ; run: ./spin RATE_HZ SECONDS [CPU]  (pinned to CPU) */
 #define _GNU_SOURCE
 #include <sched.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <sys/mman.h>
 #include <time.h>
 
 static uint64_t now(void) {
@@ -24,13 +26,15 @@ int main(int argc, char **argv) {
     CPU_ZERO(&set);
     CPU_SET(cpu, &set);
     sched_setaffinity(0, sizeof set, &set);
-    uint64_t period = (uint64_t)(1e9 / rate), missed = 0, ran = 0, maxl = 0;
+    mlockall(MCL_CURRENT | MCL_FUTURE); /* as the worker does; best effort */
+    uint64_t period = (uint64_t)(1e9 / rate), missed = 0, ran = 0, maxl = 0, events = 0, longest = 0;
     static uint64_t hist[100001];
     uint64_t next = now() + period, end = now() + (uint64_t)(secs * 1e9);
     while (next < end) {
         while (now() < next) {}
         uint64_t late = now() - next, m = late / period;
         missed += m;
+        if (m) { events++; if (m > longest) longest = m; }
         uint64_t start = next + m * period;
         late = now() - start;
         if (late > maxl) maxl = late;
@@ -45,9 +49,10 @@ int main(int argc, char **argv) {
         if (!p99 && acc >= ran * 99 / 100) { p99 = i; break; }
     }
     printf("{\"rate_hz\": %.0f, \"ticks_run\": %llu, \"missed\": %llu, \"missed_pct\": %.3f, "
-           "\"lateness_p50_us\": %llu, \"lateness_p99_us\": %llu, \"lateness_max_us\": %.1f}\n",
+           "\"miss_events\": %llu, \"longest_stall_us\": %.1f, \"lateness_p50_us\": %llu, \"lateness_p99_us\": %llu, \"lateness_max_us\": %.1f}\n",
            rate, (unsigned long long)ran, (unsigned long long)missed,
-           100.0 * missed / (double)(missed + ran), (unsigned long long)p50,
+           100.0 * missed / (double)(missed + ran), (unsigned long long)events,
+           longest * period / 1e3, (unsigned long long)p50,
            (unsigned long long)p99, maxl / 1e3);
     return 0;
 }

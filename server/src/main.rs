@@ -60,6 +60,9 @@ enum Command {
         /// Ask for SCHED_FIFO.
         #[arg(long)]
         fifo: bool,
+        /// Skip the highest-rate sweep after the main run.
+        #[arg(long)]
+        no_sweep: bool,
     },
     /// Reproduce the paper: identify the plant, run every experiment of the paper, a
     /// controller comparison and a robustness study; write report.html, report.md,
@@ -103,13 +106,13 @@ fn sim_target(listen: &str, plant: &str) -> anyhow::Result<()> {
     piezo_lab::rt::udp::target::serve(listen, model).context("sim-target")
 }
 
-fn bench_rt(rate: f64, seconds: f64, policy: &str, fifo: bool) -> anyhow::Result<()> {
+fn bench_rt(rate: f64, seconds: f64, policy: &str, fifo: bool, sweep: bool) -> anyhow::Result<()> {
     let policy = piezo_lab::rt::Policy::parse(policy).map_err(anyhow::Error::msg)?;
     anyhow::ensure!(
         (1.0..=100_000.0).contains(&rate),
         "--rate must be 1 to 100000 Hz"
     );
-    let report = piezo_lab::rt::bench::bench(rate, seconds, policy, fifo);
+    let report = piezo_lab::rt::bench::bench(rate, seconds, policy, fifo, sweep);
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
@@ -228,7 +231,8 @@ fn main() -> ExitCode {
             seconds,
             policy,
             fifo,
-        } => exit_code(bench_rt(rate, seconds, &policy, fifo)),
+            no_sweep,
+        } => exit_code(bench_rt(rate, seconds, &policy, fifo, !no_sweep)),
         Command::Reproduce {
             out,
             creep_s,

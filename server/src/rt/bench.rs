@@ -21,6 +21,11 @@ pub struct BenchRun {
     pub ticks_run: u64,
     pub missed: u64,
     pub missed_pct: f64,
+    /// Waits that missed at least one deadline: one VM hiccup of 5 ms is one event of 100
+    /// missed deadlines, so events say how often the loop stalled, `missed` for how long.
+    pub miss_events: u64,
+    /// The longest stall: missed deadlines in one event, as time (µs).
+    pub longest_stall_us: f64,
     pub period_error_p50_us: f64,
     pub period_error_p99_us: f64,
     pub period_error_p999_us: f64,
@@ -35,6 +40,7 @@ pub struct BenchReport {
     pub run: BenchRun,
     /// The highest rate (of 10, 20, 40, 60, 80, 100 kHz, 1 s each) with < 2 % missed and a
     /// p99 period error under 20 µs.
+    /// `None` when the sweep was not asked for (`--no-sweep`).
     pub highest_rate_sustained_hz: Option<f64>,
 }
 
@@ -51,9 +57,14 @@ pub fn measure(rate_hz: f64, seconds: f64, policy: Policy) -> BenchRun {
     let n = (rate_hz * seconds) as u64;
     let end = now_ns() + (seconds * 1e9) as u64;
     let mut k = 0u64;
+    let (mut events, mut longest) = (0u64, 0u64);
     while now_ns() < end && k < n + pacer.missed {
         let w = pacer.wait();
         let t = now_ns();
+        if w.missed > 0 {
+            events += 1;
+            longest = longest.max(w.missed);
+        }
         let _ = late.record(w.lateness_ns.max(1));
         let y = plant.read();
         let r = p.reference.at(k % p.ticks.max(1));
@@ -72,6 +83,8 @@ pub fn measure(rate_hz: f64, seconds: f64, policy: Policy) -> BenchRun {
         ticks_run: k,
         missed: pacer.missed,
         missed_pct: 100.0 * pacer.missed as f64 / total.max(1) as f64,
+        miss_events: events,
+        longest_stall_us: longest as f64 * 1e6 / rate_hz,
         period_error_p50_us: us(&late, 0.5),
         period_error_p99_us: us(&late, 0.99),
         period_error_p999_us: us(&late, 0.999),
@@ -81,8 +94,8 @@ pub fn measure(rate_hz: f64, seconds: f64, policy: Policy) -> BenchRun {
 }
 
 /// The whole benchmark: privileges (pinned to the last CPU, mlockall, FIFO if asked), the
-/// main run, then the rate sweep.
-pub fn bench(rate_hz: f64, seconds: f64, policy: Policy, fifo: bool) -> BenchReport {
+/// main run, then (if `sweep`) the rate sweep.
+pub fn bench(rate_hz: f64, seconds: f64, policy: Policy, fifo: bool, sweep: bool) -> BenchReport {
     let privileges = privileges::apply(&Privileges {
         fifo_priority: fifo.then_some(80),
         mlockall: true,
@@ -90,7 +103,12 @@ pub fn bench(rate_hz: f64, seconds: f64, policy: Policy, fifo: bool) -> BenchRep
     });
     let run = measure(rate_hz, seconds, policy);
     let mut highest = None;
-    for r in [10e3, 20e3, 40e3, 60e3, 80e3, 100e3] {
+    let sweep_rates: &[f64] = if sweep {
+        &[10e3, 20e3, 40e3, 60e3, 80e3, 100e3]
+    } else {
+        &[]
+    };
+    for &r in sweep_rates {
         let m = measure(r, 1.0, policy);
         if m.missed_pct < 2.0 && m.period_error_p99_us < 20.0 {
             highest = Some(r);
