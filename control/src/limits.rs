@@ -69,16 +69,19 @@ impl Limiter {
     }
 
     /// Limit a command. A NaN or infinite command holds the previous output.
+    ///
+    /// A command inside the band passes through a predicted branch (no dependent min/max on
+    /// the tick's critical path); anything else, NaN and ±∞ included, takes the out-of-line
+    /// path, which gives exactly `(finite ? u : previous).clamp(lo, hi)`.
     #[inline]
     pub fn apply(&mut self, u_cmd_v: f64) -> f64 {
-        let target = if u_cmd_v.is_finite() {
-            u_cmd_v
-        } else {
-            self.prev_v
-        };
         let lo = (self.prev_v - self.max_step_v).max(self.limits.min_v);
         let hi = (self.prev_v + self.max_step_v).min(self.limits.max_v);
-        self.prev_v = target.clamp(lo, hi);
+        self.prev_v = if u_cmd_v >= lo && u_cmd_v <= hi {
+            u_cmd_v
+        } else {
+            limit_slow(u_cmd_v, self.prev_v, lo, hi)
+        };
         self.prev_v
     }
 
@@ -87,6 +90,14 @@ impl Limiter {
     pub fn toward_safe(&mut self) -> f64 {
         self.apply(self.limits.safe_v)
     }
+}
+
+/// The out-of-band case of [`Limiter::apply`].
+#[cold]
+#[inline(never)]
+fn limit_slow(u_cmd_v: f64, prev_v: f64, lo: f64, hi: f64) -> f64 {
+    let target = if u_cmd_v.is_finite() { u_cmd_v } else { prev_v };
+    target.clamp(lo, hi)
 }
 
 #[cfg(test)]

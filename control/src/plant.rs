@@ -58,11 +58,18 @@ impl Path {
         })
     }
 
+    /// One period whose input `input()` gives part-way through: `(free, direct, input)`
+    /// with the output `free + direct · input` (see `ZohModal::hold_with`).
     #[inline]
-    fn advance(&mut self, x: f64) -> f64 {
+    fn hold_with(&mut self, input: impl FnOnce() -> f64) -> (f64, f64, f64) {
         match self {
-            Path::Tustin(f) => f.step(x),
-            Path::Zoh(z) => z.hold(x),
+            Path::Tustin(f) => {
+                let (free, direct) = f.split();
+                let x = input();
+                f.step(x);
+                (free, direct, x)
+            }
+            Path::Zoh(z) => z.hold_with(input),
         }
     }
 }
@@ -177,38 +184,71 @@ impl Plant {
     }
 
     /// Apply `u_v` for one period. Returns the voltage the DAC really produced.
+    ///
+    /// Evaluation order (same model, fewer dependent operations per tick; the closed loop's
+    /// speed is the latency of the chain u → y → u, docs/PERFORMANCE.md): every linear
+    /// path's response to its own state (`split`) is computed before the hysteresis output
+    /// `p` is known, so that `p` reaches the measurement through one multiply-add; the DAC
+    /// clamp is a branch taken only when the command is outside the DAC's range.
     #[inline]
     pub fn write(&mut self, u_v: f64) -> f64 {
         let u = self.dac(u_v);
-        let p = self.hysteresis.step(u);
-        let y = self.dynamics.advance(p) + self.creep.advance(u);
-        self.y_true_um = y;
-        let mut m = match &mut self.sensor_lpf {
-            Some(f) => f.step(y),
-            None => y,
-        };
-        if self.noise_rms_um > 0.0 {
+        let noise = if self.noise_rms_um > 0.0 {
             let n: f64 = StandardNormal.sample(&mut self.rng);
-            m += self.noise_rms_um * n;
-        }
-        if self.quantum_um > 0.0 {
-            m = (m * self.inv_quantum).round() * self.quantum_um;
-        }
-        self.y_meas_um = m;
+            self.noise_rms_um * n
+        } else {
+            0.0
+        };
+        let (c_free, c_direct, _) = self.creep.hold_with(|| u);
+        let hysteresis = &mut self.hysteresis;
+        let (d_free, d_direct, p) = self.dynamics.hold_with(|| hysteresis.step(u));
+        // y = D[p] + Cr[u] (Eq. 1), with the part that does not depend on p first.
+        let y_rest = d_free + (c_free + c_direct * u);
+        let y = y_rest + d_direct * p;
+        self.y_true_um = y;
+        let m = match &mut self.sensor_lpf {
+            Some(f) => {
+                // The sensor's first-order response to y, split the same way.
+                let (s_free, s_direct) = f.split();
+                f.step(y);
+                ((s_free + noise) + s_direct * y_rest) + (s_direct * d_direct) * p
+            }
+            None => y + noise,
+        };
+        self.y_meas_um = if self.quantum_um > 0.0 {
+            (m * self.inv_quantum).round_ties_even() * self.quantum_um
+        } else {
+            m
+        };
         u
     }
 
+    /// The DAC: clamp to its range (NaN to 0 V first), then round to its nearest code
+    /// (ties to even, one instruction).
     #[inline]
     fn dac(&self, u_v: f64) -> f64 {
-        // NaN never reaches the actuator: it maps to the lowest code.
-        let u = if u_v.is_nan() { 0.0 } else { u_v };
-        let u = u.clamp(self.dac_min_v, self.dac_max_v);
+        let u = if u_v >= self.dac_min_v && u_v <= self.dac_max_v {
+            u_v
+        } else {
+            dac_clamp(u_v, self.dac_min_v, self.dac_max_v)
+        };
         if self.dac_lsb_v > 0.0 {
-            self.dac_min_v + ((u - self.dac_min_v) * self.inv_dac_lsb).round() * self.dac_lsb_v
+            self.dac_min_v
+                + ((u - self.dac_min_v) * self.inv_dac_lsb).round_ties_even() * self.dac_lsb_v
         } else {
             u
         }
     }
+}
+
+/// A command outside the DAC's range (or NaN, which never reaches the actuator: it maps to
+/// 0 V, clamped). Out of line and cold, so that the in-range case is a predicted branch
+/// rather than two dependent min/max operations on every tick.
+#[cold]
+#[inline(never)]
+fn dac_clamp(u_v: f64, min_v: f64, max_v: f64) -> f64 {
+    let u = if u_v.is_nan() { 0.0 } else { u_v };
+    u.clamp(min_v, max_v)
 }
 
 #[cfg(test)]

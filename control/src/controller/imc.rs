@@ -150,24 +150,32 @@ impl Imc {
     }
 
     /// Steps 1–5 of the tick: the command voltage.
+    ///
+    /// Evaluation order: κ's output is `free + direct·x` (`Filter::split`), with
+    /// `x = yr − (o − ŷ)`; it is computed as `(free + direct·(yr + ŷ) − Ĉr·u_prev) − direct·o`,
+    /// so that the measurement, which arrives last, is one multiply-add away from P̂⁻¹'s input
+    /// (the closed loop's speed is the latency of its chain u → y → u, docs/PERFORMANCE.md).
+    /// Algebraically the steps above; equal to them up to rounding.
     #[inline]
     pub fn compute(&mut self, yr: f64, y: f64) -> f64 {
         let structure = self.creep.as_ref().map(|c| c.1);
-        let us = match &mut self.feedback {
+        let c_in = if structure == Some(CreepCompensation::Input) {
+            self.c_hat
+        } else {
+            0.0
+        };
+        self.v = match &mut self.feedback {
             Some(fb) => {
                 let o = if structure == Some(CreepCompensation::Output) {
                     y - self.c_hat
                 } else {
                     y
                 };
-                fb.kappa.step(yr - (o - fb.y_hat))
+                let (free, direct) = fb.kappa.split();
+                fb.kappa.step(yr - (o - fb.y_hat));
+                ((free + direct * (yr + fb.y_hat)) - c_in) - direct * o
             }
-            None => yr,
-        };
-        self.v = if structure == Some(CreepCompensation::Input) {
-            us - self.c_hat
-        } else {
-            us
+            None => yr - c_in,
         };
         match &mut self.hysteresis {
             Hysteresis::Inverse(c) => c.command(self.v),

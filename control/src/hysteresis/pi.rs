@@ -136,45 +136,65 @@ impl PiModel {
     }
 }
 
-/// `Σ g_j x_j` with four partial sums (`acc[j mod 4]`), combined as `(a0 + a1) + (a2 + a3)`.
-#[inline(always)]
-fn dot4(g: &[f64], x: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let mut gc = g.chunks_exact(4);
-    let mut xc = x.chunks_exact(4);
-    for (gs, xs) in (&mut gc).zip(&mut xc) {
-        for k in 0..4 {
-            acc[k] += gs[k] * xs[k];
-        }
-    }
-    for (k, (gi, xi)) in gc.remainder().iter().zip(xc.remainder()).enumerate() {
-        acc[k] += gi * xi;
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3])
-}
+/// Lanes per block: the plays are stored in blocks of four so that a tick is a few
+/// fixed-width steps (two SSE2 instructions per operation and block), whatever J.
+const LANES: usize = 4;
+type Block = [f64; LANES];
 
 /// A PI operator with its play states: the per-tick object.
 ///
 /// Thread and timing contract: `step`, `peek` and `step_pending` are called from the realtime
 /// worker once per tick; they never allocate, lock or fail (J multiply-adds and 2J
 /// comparisons). States are double-buffered so that committing a pending step is a flip.
+///
+/// Layout: thresholds, weights and states in blocks of four; J is padded up to a multiple
+/// of four with plays of threshold +∞ and weight 0, whose state stays exactly 0 whatever the
+/// input (even ±∞), so that the padding adds exact zeros. The output is summed in four
+/// partial sums (lane k takes j ≡ k mod 4), combined as `(a0 + a2) + (a1 + a3)`.
 #[derive(Debug, Clone)]
 pub struct PiOperator {
-    r: Vec<f64>,
-    g: Vec<f64>,
+    r: Vec<Block>,
+    g: Vec<Block>,
     /// Two state buffers; `states[cur]` is current, the other receives `step_pending`.
-    states: [Vec<f64>; 2],
+    states: [Vec<Block>; 2],
     cur: usize,
+    /// The true J (the rest of the last block is padding).
+    n: usize,
+}
+
+/// The plays of one block: new states, and `g_j w_j` added to the lane sums.
+#[inline(always)]
+fn block(u: f64, rb: &Block, gb: &Block, wb: &Block, acc: &mut Block) -> Block {
+    let mut x = [0.0; LANES];
+    for k in 0..LANES {
+        x[k] = play(u, rb[k], wb[k]);
+        acc[k] += gb[k] * x[k];
+    }
+    x
+}
+
+/// The lane sums combined as `(a0 + a2) + (a1 + a3)` (one two-wide add, then one).
+#[inline(always)]
+fn total(acc: Block) -> f64 {
+    (acc[0] + acc[2]) + (acc[1] + acc[3])
 }
 
 impl PiOperator {
     fn new(thresholds: &[f64], weights: &[f64]) -> Self {
         let n = thresholds.len();
+        let blocks = n.div_ceil(LANES);
+        let mut r = vec![[f64::INFINITY; LANES]; blocks];
+        let mut g = vec![[0.0; LANES]; blocks];
+        for j in 0..n {
+            r[j / LANES][j % LANES] = thresholds[j];
+            g[j / LANES][j % LANES] = weights[j];
+        }
         Self {
-            r: thresholds.to_vec(),
-            g: weights.to_vec(),
-            states: [vec![0.0; n], vec![0.0; n]],
+            r,
+            g,
+            states: [vec![[0.0; LANES]; blocks], vec![[0.0; LANES]; blocks]],
             cur: 0,
+            n,
         }
     }
 
@@ -186,18 +206,55 @@ impl PiOperator {
         out
     }
 
-    /// The output `step(u)` would give, without changing the state.
+    /// The output `step(u)` would give, without changing the state (the same arithmetic in
+    /// the same order, so that peek predicts step exactly).
     #[inline]
     pub fn peek(&self, u: f64) -> f64 {
-        let w = &self.states[self.cur];
-        let n = w.len();
-        let (r, g) = (&self.r[..n], &self.g[..n]);
-        // The same summation order as `step_pending`, so that peek predicts step exactly.
-        let mut acc = [0.0; 4];
-        for j in 0..n {
-            acc[j & 3] += g[j] * play(u, r[j], w[j]);
+        let mut acc = [0.0; LANES];
+        for ((rb, gb), wb) in self.r.iter().zip(&self.g).zip(&self.states[self.cur]) {
+            block(u, rb, gb, wb, &mut acc);
         }
-        (acc[0] + acc[1]) + (acc[2] + acc[3])
+        total(acc)
+    }
+
+    /// Up to 16 plays (4 blocks): straight-line code; more: a loop over the blocks.
+    #[inline(always)]
+    fn run(u: f64, r: &[Block], g: &[Block], w: &[Block], next: &mut [Block]) -> f64 {
+        #[inline(always)]
+        fn fixed<const B: usize>(
+            u: f64,
+            r: &[Block],
+            g: &[Block],
+            w: &[Block],
+            next: &mut [Block],
+        ) -> f64 {
+            let (Some(r), Some(g), Some(w), Some(next)) = (
+                r.first_chunk::<B>(),
+                g.first_chunk::<B>(),
+                w.first_chunk::<B>(),
+                next.first_chunk_mut::<B>(),
+            ) else {
+                return f64::NAN; // unreachable: every buffer has B blocks
+            };
+            let mut acc = [0.0; LANES];
+            for b in 0..B {
+                next[b] = block(u, &r[b], &g[b], &w[b], &mut acc);
+            }
+            total(acc)
+        }
+        match r.len() {
+            1 => fixed::<1>(u, r, g, w, next),
+            2 => fixed::<2>(u, r, g, w, next),
+            3 => fixed::<3>(u, r, g, w, next),
+            4 => fixed::<4>(u, r, g, w, next),
+            _ => {
+                let mut acc = [0.0; LANES];
+                for (((rb, gb), wb), nb) in r.iter().zip(g).zip(w).zip(next.iter_mut()) {
+                    *nb = block(u, rb, gb, wb, &mut acc);
+                }
+                total(acc)
+            }
+        }
     }
 
     /// The output `step(u)` gives, with the new states kept aside until `commit_pending`.
@@ -205,14 +262,7 @@ impl PiOperator {
     pub fn step_pending(&mut self, u: f64) -> f64 {
         let [a, b] = &mut self.states;
         let (w, next) = if self.cur == 0 { (&*a, b) } else { (&*b, a) };
-        let n = w.len();
-        let (r, next) = (&self.r[..n], &mut next[..n]);
-        // Two plain loops (element-wise plays, then a dot product with four partial sums)
-        // vectorise and keep the tick's dependency chain short.
-        for j in 0..n {
-            next[j] = play(u, r[j], w[j]);
-        }
-        dot4(&self.g[..n], next)
+        Self::run(u, &self.r, &self.g, w, next)
     }
 
     /// Make the states of the last `step_pending` current.
@@ -223,26 +273,27 @@ impl PiOperator {
 
     /// The play states `w_j`.
     pub fn states(&self) -> Vec<f64> {
-        self.states[self.cur].clone()
+        self.states[self.cur].as_flattened()[..self.n].to_vec()
     }
 
     /// The play states, for writing (a compensator re-synchronising after a clamp).
     pub(crate) fn states_mut(&mut self) -> &mut [f64] {
-        &mut self.states[self.cur]
+        let n = self.n;
+        &mut self.states[self.cur].as_flattened_mut()[..n]
     }
 
     /// The current output `Σ g_j w_j` (no input applied).
     pub fn output(&self) -> f64 {
-        self.states[self.cur]
-            .iter()
-            .zip(&self.g)
+        let w = self.states[self.cur].as_flattened();
+        w.iter()
+            .zip(self.g.as_flattened())
             .map(|(w, g)| w * g)
             .sum()
     }
 
     /// Back to the zero initial state.
     pub fn reset(&mut self) {
-        self.states.iter_mut().for_each(|s| s.fill(0.0));
+        self.states.iter_mut().for_each(|s| s.fill([0.0; LANES]));
     }
 }
 
@@ -250,6 +301,36 @@ impl PiOperator {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// Any J, padded or not, unrolled (J ≤ 16) or looped: the operator is the textbook sum
+    /// `Σ g_j Q_{r_j}[u]` computed one play at a time, and `peek` predicts `step`.
+    #[test]
+    fn blocked_operator_is_the_plain_sum_for_any_j() {
+        for n in [1usize, 2, 3, 4, 5, 7, 8, 10, 12, 13, 16, 17, 23, 40] {
+            let r: Vec<f64> = (0..n).map(|j| 0.37 * j as f64).collect();
+            let g: Vec<f64> = (0..n).map(|j| 1.0 / (1.0 + j as f64)).collect();
+            let m = PiModel::new(r.clone(), g.clone()).unwrap();
+            let mut op = m.operator();
+            let mut w = vec![0.0; n];
+            for k in 0..2000 {
+                let u = 9.0 * (k as f64 * 0.0071).sin() * (k as f64 * 0.0013).cos();
+                let expect: f64 = (0..n)
+                    .map(|j| {
+                        w[j] = play(u, r[j], w[j]);
+                        g[j] * w[j]
+                    })
+                    .sum();
+                let peeked = op.peek(u);
+                let got = op.step(u);
+                assert_eq!(peeked, got, "J = {n}");
+                assert!(
+                    (got - expect).abs() <= 1e-12 * (1.0 + expect.abs()),
+                    "J = {n}: {got} vs {expect}"
+                );
+                assert_eq!(op.states(), w, "J = {n}");
+            }
+        }
+    }
 
     fn paper_like() -> PiModel {
         PiModel::from_family(PiFamily {

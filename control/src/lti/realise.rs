@@ -48,31 +48,106 @@ impl Discretisation {
     }
 }
 
+/// Coefficients of a second-order section while the realisation is built.
 #[derive(Debug, Clone, Copy, Default)]
 struct Biquad {
+    b: [f64; 3],
+    a: [f64; 2],
+}
+
+/// Coefficients of a first-order section while the realisation is built.
+#[derive(Debug, Clone, Copy, Default)]
+struct FirstOrder {
+    b: [f64; 2],
+    a1: f64,
+}
+
+/// One section in transposed direct form II: `y = b0·v + s0`, `s0 ← b1·v − a1·y + s1`,
+/// `s1 ← b2·v − a2·y`. A first-order section is one with `b2 = a2 = 0` (its `s1` stays 0).
+#[derive(Debug, Clone, Copy, Default)]
+struct Section {
     b: [f64; 3],
     a: [f64; 2],
     s: [f64; 2],
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-struct FirstOrder {
-    b: [f64; 2],
-    a1: f64,
-    s: f64,
+impl Section {
+    #[inline(always)]
+    fn step(&mut self, v: f64) -> f64 {
+        let y = self.b[0] * v + self.s[0];
+        self.s[0] = self.b[1] * v - self.a[0] * y + self.s[1];
+        self.s[1] = self.b[2] * v - self.a[1] * y;
+        y
+    }
+}
+
+/// The cascade of exactly N sections, unrolled.
+#[inline(always)]
+fn cascade<const N: usize>(q: &mut [Section; N], x: f64) -> f64 {
+    let mut v = x;
+    for s in q.iter_mut() {
+        v = s.step(v);
+    }
+    v
+}
+
+/// The cascade's response to a zero input from its state, N sections, unrolled.
+#[inline(always)]
+fn free<const N: usize>(q: &[Section; N]) -> f64 {
+    let mut v = 0.0;
+    for s in q {
+        v = s.b[0] * v + s.s[0];
+    }
+    v
 }
 
 /// A realised discrete filter with its state: the per-tick object.
 ///
 /// Thread and timing contract: built off the realtime thread by [`Filter::new`]; `step` is
-/// called once per tick, never allocates, never fails (5 multiply-adds per second-order and
-/// 3 per first-order section).
+/// called once per tick, never allocates, never fails (5 multiply-adds per section).
+///
+/// Layout: one array of sections (second-order ones first, then first-order ones, which
+/// cost two multiplications by zero more than a dedicated form but share its code); a
+/// cascade of up to four sections, which covers every model of the instrument, runs as
+/// straight-line code with no loop.
 #[derive(Debug, Clone)]
 pub struct Filter {
-    biquads: Vec<Biquad>,
-    firsts: Vec<FirstOrder>,
+    sections: Vec<Section>,
+    second_order: usize,
     gain: f64,
+    /// The output's direct dependence on this tick's input: `gain · Π b0` (see `split`).
+    direct: f64,
     sample_rate_hz: f64,
+}
+
+/// `$body` with `$q` bound to the sections as a fixed-size array when there are at most
+/// four of them (so that the cascade is unrolled), as a slice otherwise.
+macro_rules! with_sections {
+    ($secs:expr, $chunk:ident, $q:ident => $fixed:expr, $slice:ident => $general:expr) => {{
+        let secs = $secs;
+        match secs.len() {
+            1 => {
+                let $q = secs.$chunk::<1>().expect("len 1");
+                $fixed
+            }
+            2 => {
+                let $q = secs.$chunk::<2>().expect("len 2");
+                $fixed
+            }
+            3 => {
+                let $q = secs.$chunk::<3>().expect("len 3");
+                $fixed
+            }
+            4 => {
+                let $q = secs.$chunk::<4>().expect("len 4");
+                $fixed
+            }
+            _ => {
+                let $slice = secs;
+                $general
+            }
+        }
+    }};
 }
 
 impl Filter {
@@ -96,10 +171,26 @@ impl Filter {
         let mut zeros: Vec<_> = tf.zeros().iter().map(map).collect();
         zeros.resize(poles.len(), Complex::new(-1.0, 0.0));
         let (biquads, firsts) = sections(&poles, &zeros);
+        let second_order = biquads.len();
+        let sections: Vec<Section> = biquads
+            .iter()
+            .map(|q| Section {
+                b: q.b,
+                a: q.a,
+                s: [0.0; 2],
+            })
+            .chain(firsts.iter().map(|f| Section {
+                b: [f.b[0], f.b[1], 0.0],
+                a: [f.a1, 0.0],
+                s: [0.0; 2],
+            }))
+            .collect();
+        let direct = gain.re * sections.iter().map(|q| q.b[0]).product::<f64>();
         Ok(Self {
-            biquads,
-            firsts,
+            sections,
+            second_order,
             gain: gain.re,
+            direct,
             sample_rate_hz: d.sample_rate_hz,
         })
     }
@@ -107,25 +198,45 @@ impl Filter {
     /// One sample through the cascade.
     #[inline]
     pub fn step(&mut self, x: f64) -> f64 {
-        let mut v = x;
-        for q in self.biquads.iter_mut() {
-            let y = q.b[0] * v + q.s[0];
-            q.s[0] = q.b[1] * v - q.a[0] * y + q.s[1];
-            q.s[1] = q.b[2] * v - q.a[1] * y;
-            v = y;
-        }
-        for f in self.firsts.iter_mut() {
-            let y = f.b[0] * v + f.s;
-            f.s = f.b[1] * v - f.a1 * y;
-            v = y;
-        }
+        let v = with_sections!(&mut self.sections[..], first_chunk_mut,
+            q => cascade(q, x),
+            all => {
+                let mut v = x;
+                for s in all.iter_mut() {
+                    v = s.step(v);
+                }
+                v
+            }
+        );
         v * self.gain
+    }
+
+    /// The output split as `free + direct · x` for the next `step(x)`: `free` is the
+    /// response to a zero input from the current state, `direct` the constant `gain · Π b0`.
+    ///
+    /// Why: in the cascade, x reaches the output through every section in turn (two
+    /// operations each). A loop that needs the output early (the controller's κ on the
+    /// tick's critical path) computes `free` from the state before x is known and then
+    /// needs one multiply-add; `step` still advances the state. Equal to `step`'s output up
+    /// to rounding (a few ulp).
+    #[inline]
+    pub fn split(&self) -> (f64, f64) {
+        let v = with_sections!(&self.sections[..], first_chunk,
+            q => free(q),
+            all => {
+                let mut v = 0.0;
+                for s in all.iter() {
+                    v = s.b[0] * v + s.s[0];
+                }
+                v
+            }
+        );
+        (v * self.gain, self.direct)
     }
 
     /// Back to rest (all states zero).
     pub fn reset(&mut self) {
-        self.biquads.iter_mut().for_each(|q| q.s = [0.0; 2]);
-        self.firsts.iter_mut().for_each(|f| f.s = 0.0);
+        self.sections.iter_mut().for_each(|q| q.s = [0.0; 2]);
     }
 
     /// The discrete frequency response at `frequency_hz`: H(e^{j2πf/fs}).
@@ -133,18 +244,28 @@ impl Filter {
         let w = 2.0 * PI * frequency_hz / self.sample_rate_hz;
         let zi = Complex::from_polar(1.0, -w);
         let mut h = Complex::new(self.gain, 0.0);
-        for q in &self.biquads {
+        for q in &self.sections {
             h *= (q.b[0] + q.b[1] * zi + q.b[2] * zi * zi) / (1.0 + q.a[0] * zi + q.a[1] * zi * zi);
-        }
-        for f in &self.firsts {
-            h *= (f.b[0] + f.b[1] * zi) / (1.0 + f.a1 * zi);
         }
         h
     }
 
+    /// The realisation as second-order sections in SciPy's `sos` layout, one row
+    /// `[b0, b1, b2, 1, a1, a2]` per section in the order they run (second-order sections,
+    /// then first-order ones with `b2 = a2 = 0`), and the overall gain applied after them:
+    /// what a firmware target or an independent implementation needs to run this filter.
+    pub fn sos(&self) -> (Vec<[f64; 6]>, f64) {
+        let rows = self
+            .sections
+            .iter()
+            .map(|q| [q.b[0], q.b[1], q.b[2], 1.0, q.a[0], q.a[1]])
+            .collect();
+        (rows, self.gain)
+    }
+
     /// Number of (second-order, first-order) sections.
     pub fn section_counts(&self) -> (usize, usize) {
-        (self.biquads.len(), self.firsts.len())
+        (self.second_order, self.sections.len() - self.second_order)
     }
 }
 
@@ -176,7 +297,6 @@ fn sections(poles: &[Complex<f64>], zeros: &[Complex<f64>]) -> (Vec<Biquad>, Vec
         biquads.push(Biquad {
             b: [1.0, -(z1 + z2).re, (z1 * z2).re],
             a: [-(p1 + p2).re, (p1 * p2).re],
-            s: [0.0; 2],
         });
     }
     // Poles nearest z = 1 choose their zero first.
@@ -188,7 +308,6 @@ fn sections(poles: &[Complex<f64>], zeros: &[Complex<f64>]) -> (Vec<Biquad>, Vec
             FirstOrder {
                 b: [1.0, -z.re],
                 a1: -p.re,
-                s: 0.0,
             }
         })
         .collect();
@@ -217,6 +336,68 @@ mod tests {
 
     fn tf(num: &[f64], den: &[f64]) -> TransferFunction {
         TransferFunction::from_coeffs(num, den).unwrap()
+    }
+
+    /// Filters of 1 to 7 sections (the unrolled kernels cover 1–4, a loop the rest), real
+    /// and complex poles mixed, all stable.
+    fn cascade_of(order: usize) -> TransferFunction {
+        let mut den = vec![1.0];
+        let mut num = vec![1.0];
+        for k in 0..order {
+            let w = 300.0 * (k + 1) as f64;
+            // Alternate a complex pair and a real pole; zeros at other places.
+            let (d, n): (Vec<f64>, Vec<f64>) = if k % 2 == 0 {
+                (vec![1.0, 0.3 * w, w * w], vec![1.0, 0.1 * w, 2.0 * w * w])
+            } else {
+                (vec![1.0, w], vec![1.0, 0.5 * w])
+            };
+            den = poly_mul(&den, &d);
+            num = poly_mul(&num, &n);
+        }
+        tf(&num, &den)
+    }
+
+    fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
+        let mut c = vec![0.0; a.len() + b.len() - 1];
+        for (i, x) in a.iter().enumerate() {
+            for (j, y) in b.iter().enumerate() {
+                c[i + j] += x * y;
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn split_predicts_step_and_sos_runs_the_same_filter() {
+        for order in 1..=7 {
+            let h = cascade_of(order);
+            let mut f = Filter::new(&h, Discretisation::tustin(FS)).unwrap();
+            // An independent DF2T over the exported sos rows.
+            let (rows, gain) = f.sos();
+            let mut st = vec![[0.0f64; 2]; rows.len()];
+            for k in 0..3000 {
+                let x = (k as f64 * 0.013).sin() + if k % 97 == 0 { 1.0 } else { 0.0 };
+                let (free, direct) = f.split();
+                let y = f.step(x);
+                let predicted = free + direct * x;
+                assert!(
+                    (predicted - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                    "order {order}, tick {k}: split {predicted} vs step {y}"
+                );
+                let mut v = x;
+                for (r, s) in rows.iter().zip(st.iter_mut()) {
+                    let out = r[0] * v + s[0];
+                    s[0] = r[1] * v - r[4] * out + s[1];
+                    s[1] = r[2] * v - r[5] * out;
+                    v = out;
+                }
+                assert!(
+                    (v * gain - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                    "order {order}: sos {} vs step {y}",
+                    v * gain
+                );
+            }
+        }
     }
 
     #[test]

@@ -26,6 +26,35 @@ struct PairMode {
     x: Complex<f64>,
 }
 
+/// [`ZohModal::hold_with`] for R real modes and P pairs: straight-line code.
+#[inline(always)]
+fn hold_fixed<const R: usize, const P: usize>(
+    reals: &mut [RealMode; R],
+    pairs: &mut [PairMode; P],
+    direct: f64,
+    input: impl FnOnce() -> f64,
+) -> (f64, f64, f64) {
+    let mut tr = [0.0; R];
+    let mut tp = [Complex::new(0.0, 0.0); P];
+    let mut free = 0.0;
+    for i in 0..R {
+        tr[i] = reals[i].x + reals[i].m * reals[i].x;
+        free += reals[i].r * tr[i];
+    }
+    for i in 0..P {
+        tp[i] = pairs[i].x + pairs[i].m * pairs[i].x;
+        free += 2.0 * (pairs[i].r * tp[i]).re;
+    }
+    let u = input();
+    for i in 0..R {
+        reals[i].x = tr[i] + reals[i].b * u;
+    }
+    for i in 0..P {
+        pairs[i].x = tp[i] + pairs[i].b * u;
+    }
+    (free, direct, u)
+}
+
 /// A continuous system discretised exactly for piecewise-constant inputs.
 ///
 /// Thread and timing contract: built off the realtime thread; `hold` is called once per tick,
@@ -33,6 +62,8 @@ struct PairMode {
 #[derive(Debug, Clone)]
 pub struct ZohModal {
     d: f64,
+    /// `d + Σ r·b` over the modes: the output's direct dependence on the held input.
+    direct: f64,
     reals: Vec<RealMode>,
     pairs: Vec<PairMode>,
 }
@@ -108,7 +139,15 @@ impl ZohModal {
                 });
             }
         }
-        Ok(Self { d, reals, pairs })
+        let direct = d
+            + reals.iter().map(|q| q.r * q.b).sum::<f64>()
+            + pairs.iter().map(|q| 2.0 * (q.r * q.b).re).sum::<f64>();
+        Ok(Self {
+            d,
+            direct,
+            reals,
+            pairs,
+        })
     }
 
     /// Hold `u` for one period; return the output at the end of it (the next sampling
@@ -127,6 +166,85 @@ impl ZohModal {
         y
     }
 
+    /// The output of the next `hold(u)` split as `free + direct · u`: `free` from the
+    /// current state alone (`Σ r·(x + m·x)`), `direct = d + Σ r·b` a constant. Lets a loop
+    /// that needs the output early take one multiply-add after u is known (see
+    /// `Filter::split`); equal to `hold`'s output up to rounding.
+    #[inline]
+    pub fn split(&self) -> (f64, f64) {
+        let mut free = 0.0;
+        for q in &self.reals {
+            free += q.r * (q.x + q.m * q.x);
+        }
+        for q in &self.pairs {
+            free += 2.0 * (q.r * (q.x + q.m * q.x)).re;
+        }
+        (free, self.direct)
+    }
+
+    /// The modes: the direct term d, then `(m, b, r)` per real mode and per complex pair
+    /// (one of each pair; its conjugate is implied), with `x ← x + m·x + b·u` and
+    /// `y = d·u + Σ r·x` (pairs: `2·Re(r·x)`).
+    #[allow(clippy::type_complexity)]
+    pub fn modes(&self) -> (f64, Vec<[f64; 3]>, Vec<[Complex<f64>; 3]>) {
+        (
+            self.d,
+            self.reals.iter().map(|q| [q.m, q.b, q.r]).collect(),
+            self.pairs.iter().map(|q| [q.m, q.b, q.r]).collect(),
+        )
+    }
+
+    /// One held period whose input is known only part-way through the tick: the state's
+    /// own share of the output (`free`) is computed first, then `input()` is called, then the
+    /// state advances with the input it returned. Returns `(free, direct, input)`; the output
+    /// is `free + direct · input`, the same as `hold(input)` to rounding. A plant uses this so
+    /// that its hysteresis output reaches the measurement through one multiply-add.
+    #[inline]
+    pub fn hold_with(&mut self, input: impl FnOnce() -> f64) -> (f64, f64, f64) {
+        macro_rules! fixed {
+            ($(($r:literal, $p:literal)),*) => {
+                match (self.reals.len(), self.pairs.len()) {
+                    $(($r, $p) => {
+                        let (Some(re), Some(pa)) = (
+                            self.reals.first_chunk_mut::<$r>(),
+                            self.pairs.first_chunk_mut::<$p>(),
+                        ) else {
+                            unreachable!("lengths matched")
+                        };
+                        return hold_fixed(re, pa, self.direct, input);
+                    })*
+                    _ => {}
+                }
+            };
+        }
+        fixed!(
+            (1, 0),
+            (2, 0),
+            (3, 0),
+            (0, 1),
+            (1, 1),
+            (2, 1),
+            (0, 2),
+            (1, 2)
+        );
+        // Any other shape: the same arithmetic over the slices.
+        let mut free = 0.0;
+        for q in &self.reals {
+            free += q.r * (q.x + q.m * q.x);
+        }
+        for q in &self.pairs {
+            free += 2.0 * (q.r * (q.x + q.m * q.x)).re;
+        }
+        let u = input();
+        for q in self.reals.iter_mut() {
+            q.x = (q.x + q.m * q.x) + q.b * u;
+        }
+        for q in self.pairs.iter_mut() {
+            q.x = (q.x + q.m * q.x) + q.b * u;
+        }
+        (free, self.direct, u)
+    }
+
     /// Back to rest.
     pub fn reset(&mut self) {
         self.reals.iter_mut().for_each(|q| q.x = 0.0);
@@ -140,6 +258,50 @@ impl ZohModal {
 mod tests {
     use super::*;
     use crate::presets;
+
+    /// `hold_with` against `hold` for every unrolled shape and for shapes the general
+    /// path takes (four real modes; three reals and a pair).
+    #[test]
+    fn hold_with_is_hold_for_every_shape() {
+        let fs = 20_000.0;
+        let real = |w: f64| TransferFunction::from_coeffs(&[w], &[1.0, w]).unwrap();
+        let pair =
+            |w: f64| TransferFunction::from_coeffs(&[w * w], &[1.0, 0.1 * w, w * w]).unwrap();
+        for (nr, np) in [
+            (1, 0),
+            (2, 0),
+            (3, 0),
+            (0, 1),
+            (1, 1),
+            (2, 1),
+            (0, 2),
+            (1, 2),
+            (4, 0),
+            (3, 1),
+        ] {
+            let mut h = TransferFunction::from_coeffs(&[1.0], &[1.0]).unwrap();
+            for k in 0..nr {
+                h = h.mul(&real(200.0 * (k + 1) as f64));
+            }
+            for k in 0..np {
+                h = h.mul(&pair(3000.0 * (k + 1) as f64));
+            }
+            let mut a = ZohModal::new(&h, fs).unwrap();
+            let mut b = a.clone();
+            assert_eq!((a.reals.len(), a.pairs.len()), (nr, np));
+            for k in 0..4000 {
+                let u = (k as f64 * 0.011).sin() + if k > 2000 { 0.5 } else { 0.0 };
+                let y = a.hold(u);
+                let (free, direct, x) = b.hold_with(|| u);
+                assert_eq!(x, u);
+                let y2 = free + direct * x;
+                assert!(
+                    (y - y2).abs() <= 1e-12 * (1.0 + y.abs()),
+                    "shape ({nr}, {np}), tick {k}: {y} vs {y2}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn step_response_is_exact_at_the_samples() {
