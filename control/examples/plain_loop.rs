@@ -211,9 +211,9 @@ fn plain(n: u64) -> (f64, Recording) {
     let mut fwd_hat = Pi::of(&p_hat);
     let mut big_g = [0.0; J];
     let mut sum = 0.0;
-    for j in 0..J {
-        sum += fwd_hat.g[j];
-        big_g[j] = sum;
+    for (big, g) in big_g.iter_mut().zip(&fwd_hat.g) {
+        sum += g;
+        *big = sum;
     }
     let pm = presets::paper_plant();
     let mut p_plant = Pi::of(&pm.hysteresis);
