@@ -1,5 +1,5 @@
 //! Closed-loop fast simulation throughput (NR-IMC on the `paper` plant, full-rate recording):
-//! `cargo run -p piezo-control --release --example loop_throughput [ticks]`.
+//! `cargo run -p piezo-control --release --example loop_throughput [ticks] [paper|nominal]`.
 
 use piezo_control::controller::{Controller, CreepCompensation, Imc, ImcDesign};
 use piezo_control::limits::{Limiter, OutputLimits};
@@ -31,7 +31,11 @@ fn main() {
         safe_v: 0.0,
     };
     let mut lim = Limiter::new(limits, fs).unwrap();
-    let mut plant = Plant::new(&presets::paper_plant(), fs, 1).unwrap();
+    let model = match std::env::args().nth(2).as_deref() {
+        Some("nominal") => presets::nominal_plant(),
+        _ => presets::paper_plant(),
+    };
+    let mut plant = Plant::new(&model, fs, 1).unwrap();
     let mut r = Reference::new(0.0, 23.0, Shape::Step { at_tick: 100 }, fs).unwrap();
     let (mut yr_v, mut y_v, mut u_v) = (
         Vec::with_capacity(n as usize),

@@ -322,7 +322,7 @@ mod tests {
                     .sum();
                 let peeked = op.peek(u);
                 let got = op.step(u);
-                assert_eq!(peeked, got, "J = {n}");
+                assert_eq!(peeked.to_bits(), got.to_bits(), "J = {n}");
                 assert!(
                     (got - expect).abs() <= 1e-12 * (1.0 + expect.abs()),
                     "J = {n}: {got} vs {expect}"
