@@ -63,7 +63,8 @@ struct FirstOrder {
 }
 
 /// One section in transposed direct form II: `y = b0·v + s0`, `s0 ← b1·v − a1·y + s1`,
-/// `s1 ← b2·v − a2·y`. A first-order section is one with `b2 = a2 = 0` (its `s1` stays 0).
+/// `s1 ← b2·v − a2·y`. A first-order section is one with `b2 = a2 = 0`; it runs as
+/// `y = b0·v + s0`, `s0 ← b1·v − a1·y` (its `s1` stays 0).
 #[derive(Debug, Clone, Copy, Default)]
 struct Section {
     b: [f64; 3],
@@ -73,32 +74,81 @@ struct Section {
 
 impl Section {
     #[inline(always)]
-    fn step(&mut self, v: f64) -> f64 {
+    fn second(&mut self, v: f64) -> f64 {
         let y = self.b[0] * v + self.s[0];
         self.s[0] = self.b[1] * v - self.a[0] * y + self.s[1];
         self.s[1] = self.b[2] * v - self.a[1] * y;
         y
     }
+
+    #[inline(always)]
+    fn first(&mut self, v: f64) -> f64 {
+        let y = self.b[0] * v + self.s[0];
+        self.s[0] = self.b[1] * v - self.a[0] * y;
+        y
+    }
 }
 
-/// The cascade of exactly N sections, unrolled.
+/// B second-order then F first-order sections, unrolled.
 #[inline(always)]
-fn cascade<const N: usize>(q: &mut [Section; N], x: f64) -> f64 {
+fn cascade<const B: usize, const F: usize>(
+    second: &mut [Section; B],
+    first: &mut [Section; F],
+    x: f64,
+) -> f64 {
     let mut v = x;
-    for s in q.iter_mut() {
-        v = s.step(v);
+    for s in second.iter_mut() {
+        v = s.second(v);
+    }
+    for s in first.iter_mut() {
+        v = s.first(v);
     }
     v
 }
 
-/// The cascade's response to a zero input from its state, N sections, unrolled.
-#[inline(always)]
-fn free<const N: usize>(q: &[Section; N]) -> f64 {
-    let mut v = 0.0;
-    for s in q {
-        v = s.b[0] * v + s.s[0];
+/// Any cascade, as a loop.
+fn cascade_loop(sections: &mut [Section], second_order: usize, x: f64) -> f64 {
+    let (second, first) = sections.split_at_mut(second_order);
+    let mut v = x;
+    for s in second.iter_mut() {
+        v = s.second(v);
+    }
+    for s in first.iter_mut() {
+        v = s.first(v);
     }
     v
+}
+
+/// The cascade's response to a zero input from its state (the same for both orders),
+/// unrolled for up to four sections.
+#[inline(always)]
+fn free(q: &[Section]) -> f64 {
+    #[inline(always)]
+    fn fixed<const N: usize>(q: &[Section; N]) -> f64 {
+        let mut v = 0.0;
+        for s in q {
+            v = s.b[0] * v + s.s[0];
+        }
+        v
+    }
+    match (
+        q.first_chunk::<1>(),
+        q.first_chunk::<2>(),
+        q.first_chunk::<3>(),
+        q.first_chunk::<4>(),
+    ) {
+        (Some(a), None, _, _) => fixed(a),
+        (_, Some(a), None, _) => fixed(a),
+        (_, _, Some(a), None) => fixed(a),
+        (_, _, _, Some(a)) if q.len() == 4 => fixed(a),
+        _ => {
+            let mut v = 0.0;
+            for s in q {
+                v = s.b[0] * v + s.s[0];
+            }
+            v
+        }
+    }
 }
 
 /// A realised discrete filter with its state: the per-tick object.
@@ -106,10 +156,9 @@ fn free<const N: usize>(q: &[Section; N]) -> f64 {
 /// Thread and timing contract: built off the realtime thread by [`Filter::new`]; `step` is
 /// called once per tick, never allocates, never fails (5 multiply-adds per section).
 ///
-/// Layout: one array of sections (second-order ones first, then first-order ones, which
-/// cost two multiplications by zero more than a dedicated form but share its code); a
-/// cascade of up to four sections, which covers every model of the instrument, runs as
-/// straight-line code with no loop.
+/// Layout: one array of sections, second-order ones first, then first-order ones; the
+/// shapes the instrument's models have (up to two second-order and three first-order
+/// sections) run as straight-line code with no loop.
 #[derive(Debug, Clone)]
 pub struct Filter {
     sections: Vec<Section>,
@@ -120,32 +169,17 @@ pub struct Filter {
     sample_rate_hz: f64,
 }
 
-/// `$body` with `$q` bound to the sections as a fixed-size array when there are at most
-/// four of them (so that the cascade is unrolled), as a slice otherwise.
-macro_rules! with_sections {
-    ($secs:expr, $chunk:ident, $q:ident => $fixed:expr, $slice:ident => $general:expr) => {{
-        let secs = $secs;
-        match secs.len() {
-            1 => {
-                let $q = secs.$chunk::<1>().expect("len 1");
-                $fixed
-            }
-            2 => {
-                let $q = secs.$chunk::<2>().expect("len 2");
-                $fixed
-            }
-            3 => {
-                let $q = secs.$chunk::<3>().expect("len 3");
-                $fixed
-            }
-            4 => {
-                let $q = secs.$chunk::<4>().expect("len 4");
-                $fixed
-            }
-            _ => {
-                let $slice = secs;
-                $general
-            }
+/// Run the cascade with straight-line code for the shapes of up to two second-order and
+/// three first-order sections (every model of the instrument), a loop otherwise.
+macro_rules! run_cascade {
+    ($self:ident, $x:expr, $(($b:literal, $f:literal)),*) => {{
+        let (second, first) = $self.sections.split_at_mut($self.second_order);
+        match (second.len(), first.len()) {
+            $(($b, $f) => match (second.first_chunk_mut::<$b>(), first.first_chunk_mut::<$f>()) {
+                (Some(s), Some(f)) => cascade(s, f, $x),
+                _ => unreachable!("lengths matched"),
+            },)*
+            _ => cascade_loop(&mut $self.sections, $self.second_order, $x),
         }
     }};
 }
@@ -198,15 +232,19 @@ impl Filter {
     /// One sample through the cascade.
     #[inline]
     pub fn step(&mut self, x: f64) -> f64 {
-        let v = with_sections!(&mut self.sections[..], first_chunk_mut,
-            q => cascade(q, x),
-            all => {
-                let mut v = x;
-                for s in all.iter_mut() {
-                    v = s.step(v);
-                }
-                v
-            }
+        let v = run_cascade!(
+            self,
+            x,
+            (0, 1),
+            (0, 2),
+            (0, 3),
+            (1, 0),
+            (1, 1),
+            (1, 2),
+            (1, 3),
+            (2, 0),
+            (2, 1),
+            (2, 2)
         );
         v * self.gain
     }
@@ -221,17 +259,7 @@ impl Filter {
     /// to rounding (a few ulp).
     #[inline]
     pub fn split(&self) -> (f64, f64) {
-        let v = with_sections!(&self.sections[..], first_chunk,
-            q => free(q),
-            all => {
-                let mut v = 0.0;
-                for s in all.iter() {
-                    v = s.b[0] * v + s.s[0];
-                }
-                v
-            }
-        );
-        (v * self.gain, self.direct)
+        (free(&self.sections) * self.gain, self.direct)
     }
 
     /// Back to rest (all states zero).
