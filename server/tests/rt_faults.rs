@@ -1,7 +1,8 @@
 //! Faults injected into the worker (RELIABILITY 3–7): backend error, NaN sensor, frozen
-//! sensor, a stalled tick (→ watchdog), e-stop; faults latch until a reset; the output ends
-//! at the safe value; a spec beyond the limits is refused before anything moves; property
-//! test: nothing outside the limits is ever written, whatever the reference.
+//! sensor, a stalled tick (→ watchdog, in both paces), a panicking tick (→ watchdog, fault,
+//! usable again after a reset), e-stop; faults latch until a reset; the output ends at the
+//! safe value; a spec beyond the limits is refused before anything moves; property test:
+//! nothing outside the limits is ever written, whatever the reference.
 
 use piezo_control::reference::{Reference, Shape};
 use piezo_lab::exec::{Executor, ExperimentEvent, InstrumentState};
@@ -9,12 +10,14 @@ use piezo_lab::experiment::execute::{execute_with, prepare, RunError};
 use piezo_lab::instrument::{Instrument, PlantUri};
 use piezo_lab::rt::backend::{Injection, SimOutput};
 use piezo_lab::rt::collector::build_job;
-use piezo_lab::rt::job::{Outcome, Sample, WorkerEvent};
+use piezo_lab::rt::job::{Command, Outcome, Sample, WorkerEvent};
 use piezo_lab::rt::safety::Fault;
-use piezo_lab::rt::worker::{with_rings, Pacing};
+use piezo_lab::rt::watchdog;
+use piezo_lab::rt::worker::{state, with_rings, Pacing};
 use piezo_lab::rt::{Policy, RtConfig, RtExecutor, SimBackend};
 use piezo_lab::spec::PlantName;
 use proptest::prelude::*;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -98,6 +101,156 @@ fn stalled_tick_trips_the_watchdog() {
     };
     let m = fails_with(stall, true);
     assert!(m.contains("watchdog"), "{m}");
+}
+
+#[test]
+fn a_stalled_fast_job_trips_the_watchdog_too() {
+    // Fast pace has no deadline, so the bound is the looser WATCHDOG_TIMEOUT_NO_DEADLINE
+    // (1 s): a fast job that hangs still ends failed instead of running forever.
+    let stall = Injection {
+        stall_at: Some((500, watchdog::WATCHDOG_TIMEOUT_NO_DEADLINE * 3 / 2)),
+        ..Default::default()
+    };
+    let m = fails_with(stall, false);
+    assert!(m.contains("watchdog"), "{m}");
+}
+
+fn pacing() -> Pacing {
+    Pacing {
+        policy: Policy::Spin,
+        spin: Duration::ZERO,
+    }
+}
+
+/// Events of a worker running on its own thread, until the end of `job` (bounded).
+fn events_until_end(
+    events: &mut rtrb::Consumer<WorkerEvent>,
+    job: u64,
+) -> (Vec<WorkerEvent>, Outcome) {
+    let t = Instant::now();
+    let mut seen = vec![];
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(20), "no end: {seen:?}");
+        match events.pop() {
+            Ok(
+                e @ WorkerEvent::Ended {
+                    job: j, outcome, ..
+                },
+            ) if j == job => {
+                seen.push(e);
+                return (seen, outcome);
+            }
+            Ok(e) => seen.push(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+}
+
+/// RELIABILITY 7, the panic half: the worker's tick panics (in either pace). The watchdog
+/// forces the safe output (`SimOutput::forced` is set only by the watchdog's `SafeOutput`),
+/// the job ends failed with the panic as its reason, the worker latches a fault, refuses
+/// jobs until a reset, and runs the next job normally after one.
+#[test]
+fn a_panicking_tick_trips_the_watchdog_and_the_worker_serves_on_after_reset() {
+    for pace in ["fast", "realtime"] {
+        let i = inst();
+        let spec = STEP.replace("}", &format!(r#","pace":"{pace}"}}"#));
+        let p = prepare(&spec, &i).unwrap();
+        let mut cfg = tolerant(RtConfig::fast());
+        cfg.inject.panic_at = Some((1, 1000));
+        let mut job = build_job(1, &p, &i, &cfg);
+        assert_eq!(job.panic_at, Some(1000));
+        let sim = SimBackend::new(piezo_control::presets::paper_plant());
+        let out = sim.output();
+        job.backend = Some(Box::new(sim));
+        let (w, mut ends, shared) = with_rings(
+            Box::new(SimBackend::new(piezo_control::presets::paper_plant())),
+            pacing(),
+        );
+        let dog = watchdog::spawn(shared.clone()).unwrap();
+        let worker = std::thread::spawn(move || w.run());
+        assert!(ends.commands.push(Command::Load(Box::new(job))).is_ok());
+        let (seen, outcome) = events_until_end(&mut ends.events, 1);
+        let panicked = Fault::Panicked { watchdog: true };
+        assert_eq!(outcome, Outcome::Failed(panicked), "{pace}: {seen:?}");
+        assert!(seen.contains(&WorkerEvent::Faulted(panicked)), "{seen:?}");
+        assert!(out.forced(), "{pace}: the watchdog forced the safe output");
+        assert_eq!(out.applied_v(), inst().limits.safe_v);
+        assert!(shared.watchdog_trips.load(Ordering::Acquire) >= 1);
+        assert_eq!(shared.state.load(Ordering::Acquire), state::FAULT);
+        let message = shared.panic_message.lock().unwrap().clone().unwrap();
+        assert!(message.contains("injected panic"), "{message}");
+        let mut samples = vec![];
+        while let Ok(s) = ends.samples.pop() {
+            samples.push(s);
+        }
+        assert_eq!(
+            samples.len(),
+            1000,
+            "{pace}: ticks 0..999 ran, 1000 panicked"
+        );
+        assert!(
+            samples.last().unwrap().u_v.abs() > 1.0,
+            "the output had moved before the panic: {:?}",
+            samples.last()
+        );
+
+        // Latched: a job while in fault ends failed without running.
+        let job2 = build_job(2, &p, &i, &cfg);
+        assert_eq!(job2.panic_at, None, "the injection names job 1 only");
+        assert!(ends.commands.push(Command::Load(Box::new(job2))).is_ok());
+        let (_, outcome) = events_until_end(&mut ends.events, 2);
+        assert_eq!(outcome, Outcome::Failed(panicked));
+
+        // After a reset the same worker thread runs the next job to its end.
+        assert!(ends.commands.push(Command::Reset).is_ok());
+        let job3 = build_job(3, &p, &i, &cfg);
+        assert!(ends.commands.push(Command::Load(Box::new(job3))).is_ok());
+        let (seen, outcome) = events_until_end(&mut ends.events, 3);
+        assert_eq!(outcome, Outcome::Done, "{pace}: {seen:?}");
+        assert!(seen.contains(&WorkerEvent::Reset), "{seen:?}");
+        assert_eq!(shared.state.load(Ordering::Acquire), state::IDLE);
+        while ends.returns.pop().is_ok() {}
+        drop(ends);
+        worker.join().unwrap();
+        drop(shared);
+        dog.join().unwrap();
+    }
+}
+
+/// The same through the executor: the experiment ends failed with the panic as its reason,
+/// the instrument is in `fault` and refuses experiments until a reset, then runs one.
+#[test]
+fn a_panicking_tick_fails_the_experiment_and_the_executor_recovers_after_reset() {
+    let i = inst();
+    let mut cfg = tolerant(RtConfig::realtime());
+    cfg.inject.panic_at = Some((1, 1000));
+    let exec = RtExecutor::start(i.clone(), cfg).unwrap();
+    let mut rx = exec.events();
+    let spec = STEP.replace("}", r#","pace":"realtime"}"#);
+    exec.submit("p".into(), prepare(&spec, &i).unwrap())
+        .unwrap();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, piezo_lab::experiment::State::Failed);
+    let e = r.error.clone().unwrap();
+    assert!(
+        e.contains("panicked")
+            && e.contains("the watchdog forced the safe output")
+            && e.contains("injected panic"),
+        "{e}"
+    );
+    assert_eq!(r.samples, 1000);
+    match exec.status().state {
+        InstrumentState::Fault(m) => assert!(m.contains("panicked"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(exec.submit("q".into(), prepare(STEP, &i).unwrap()).is_err());
+    exec.reset().unwrap();
+    exec.submit("r".into(), prepare(&spec, &i).unwrap())
+        .unwrap();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, piezo_lab::experiment::State::Done, "{:?}", r.error);
+    assert_eq!(exec.status().state, InstrumentState::Idle);
 }
 
 /// Drive a worker on this thread; every sample it wrote, and how the job ended.

@@ -1,15 +1,20 @@
 //! Hardware in the loop over UDP on 127.0.0.1 against a real `piezo-lab sim-target` child
 //! process: the step settles as it does in process; killing the target mid-run fails the
 //! run within a second with a reason; the target goes safe by itself when the host falls
-//! silent.
+//! silent; a panicking tick makes the watchdog put the target's output at the safe value,
+//! and the instrument runs again after a reset.
 
+use piezo_lab::exec::{Executor, ExperimentEvent, InstrumentState};
 use piezo_lab::experiment::execute::{execute_with, prepare, RunError};
+use piezo_lab::experiment::{ExperimentResult, State};
 use piezo_lab::instrument::{Instrument, PlantUri};
 use piezo_lab::rt::udp::protocol::{Packet, FAULT_HOST_TIMEOUT, MAX_LEN};
-use piezo_lab::rt::RtConfig;
+use piezo_lab::rt::{RtConfig, RtExecutor};
 use piezo_lab::spec::PlantName;
+use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 fn free_port() -> u16 {
@@ -28,22 +33,54 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-struct Target(Child, String);
+/// A `sim-target` child process: its address and the lines it writes on stderr.
+struct Target {
+    child: Child,
+    addr: String,
+    log: mpsc::Receiver<String>,
+}
 impl Drop for Target {
     fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Target {
+    /// The next stderr line containing `needle`, within `limit`.
+    fn wait_line(&self, needle: &str, limit: Duration) -> String {
+        let end = Instant::now() + limit;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.log.recv_timeout(left) {
+                Ok(line) if line.contains(needle) => return line,
+                Ok(_) => {}
+                Err(e) => panic!("no {needle:?} from the target within {limit:?}: {e}"),
+            }
+        }
     }
 }
 
 fn target() -> Target {
     let addr = format!("127.0.0.1:{}", free_port());
-    let child = Command::new(env!("CARGO_BIN_EXE_piezo-lab"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_piezo-lab"))
         .args(["sim-target", "--listen", &addr, "--plant", "sim:paper"])
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(200));
-    Target(child, addr)
+    let (tx, log) = mpsc::channel();
+    let err = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let t = Target { child, addr, log };
+    t.wait_line("listening", Duration::from_secs(10));
+    t
 }
 
 fn tolerant() -> RtConfig {
@@ -64,7 +101,7 @@ fn metric(r: &piezo_lab::experiment::ExperimentResult, m: &str) -> f64 {
 fn a_step_over_udp_settles_as_in_process() {
     let _one = serial();
     let t = target();
-    let hw = Instrument::new(PlantUri::Udp(t.1.clone()));
+    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
     let (r, rec) = execute_with(prepare(STEP, &hw).unwrap(), &hw, tolerant()).unwrap();
     let sim = Instrument::new(PlantUri::Sim(PlantName::Paper));
     let (f, _) = execute_with(prepare(STEP, &sim).unwrap(), &sim, RtConfig::fast()).unwrap();
@@ -93,7 +130,7 @@ fn a_step_over_udp_settles_as_in_process() {
 fn killing_the_target_fails_the_run_within_a_second() {
     let _one = serial();
     let mut t = target();
-    let hw = Instrument::new(PlantUri::Udp(t.1.clone()));
+    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
     let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
     let p = prepare(long, &hw).unwrap();
     let run = std::thread::spawn(move || {
@@ -101,7 +138,7 @@ fn killing_the_target_fails_the_run_within_a_second() {
         (r, Instant::now())
     });
     std::thread::sleep(Duration::from_millis(700));
-    t.0.kill().unwrap();
+    t.child.kill().unwrap();
     let killed = Instant::now();
     let (r, ended) = run.join().unwrap();
     assert!(ended.duration_since(killed) < Duration::from_secs(1));
@@ -116,7 +153,7 @@ fn the_target_goes_safe_when_the_host_falls_silent() {
     let _one = serial();
     let t = target();
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    sock.connect(&t.1).unwrap();
+    sock.connect(&t.addr).unwrap();
     sock.set_read_timeout(Some(Duration::from_millis(500)))
         .unwrap();
     let mut buf = [0u8; MAX_LEN];
@@ -159,4 +196,71 @@ fn the_target_goes_safe_when_the_host_falls_silent() {
         }
         other => panic!("{other:?}"),
     }
+}
+
+fn next_end(rx: &mut tokio::sync::broadcast::Receiver<ExperimentEvent>) -> Box<ExperimentResult> {
+    loop {
+        match rx.blocking_recv().unwrap() {
+            ExperimentEvent::Finished { result, .. } | ExperimentEvent::Ended { result, .. } => {
+                return result
+            }
+            ExperimentEvent::Started { .. } => {}
+        }
+    }
+}
+
+/// RELIABILITY 7 on hardware: the worker's tick panics mid-run. The watchdog's safe packet
+/// reaches the real target process, which reports that it put its output at the safe value
+/// because the host asked ("safe requested"); the experiment ends failed with the panic as
+/// its reason; the instrument is in `fault`; after a reset the next experiment arms the
+/// target again and runs to its end.
+#[test]
+fn a_panicking_tick_makes_the_target_safe_and_reset_recovers() {
+    let _one = serial();
+    let t = target();
+    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
+    let mut cfg = tolerant();
+    cfg.inject.panic_at = Some((1, 2000));
+    let exec = RtExecutor::start(hw.clone(), cfg).unwrap();
+    let mut rx = exec.events();
+    exec.submit("p".into(), prepare(STEP, &hw).unwrap())
+        .unwrap();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, State::Failed);
+    let e = r.error.clone().unwrap();
+    assert!(
+        e.contains("panicked") && e.contains("the watchdog forced the safe output"),
+        "{e}"
+    );
+    let line = t.wait_line("sim-target: stopped", Duration::from_secs(5));
+    assert!(line.contains("(safe requested)"), "{line}");
+    assert_at_safe_value(&line);
+    assert!(matches!(exec.status().state, InstrumentState::Fault(_)));
+    exec.reset().unwrap();
+    exec.submit("q".into(), prepare(STEP, &hw).unwrap())
+        .unwrap();
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, State::Done, "{:?}", r.error);
+    let line = t.wait_line("sim-target: disarmed", Duration::from_secs(5));
+    assert_at_safe_value(&line);
+}
+
+/// A target's "… output X V, safe value Y V" line: Y is the instrument's safe value and X
+/// is it as the paper plant's DAC produces it (within half a code).
+fn assert_at_safe_value(line: &str) {
+    let num = |after: &str| -> f64 {
+        let rest = &line[line.find(after).unwrap_or_else(|| panic!("{line}")) + after.len()..];
+        rest.split(' ').next().unwrap().parse().unwrap()
+    };
+    let (held_v, safe_v) = (num("output "), num("safe value "));
+    assert_eq!(
+        safe_v,
+        Instrument::new(PlantUri::Sim(PlantName::Paper))
+            .limits
+            .safe_v
+    );
+    let dac = piezo_control::presets::paper_plant().dac;
+    let codes = (1u64 << dac.bits.expect("the paper plant has a DAC resolution")) - 1;
+    let lsb_v = (dac.max_v - dac.min_v) / codes as f64;
+    assert!((held_v - safe_v).abs() <= lsb_v / 2.0 + 1e-12, "{line}");
 }

@@ -95,9 +95,19 @@ pub trait Backend: Send {
     }
     /// A handle through which the watchdog can force the safe output.
     fn safe_output(&self) -> Arc<dyn SafeOutput>;
+    /// The longest a `read` may wait for the hardware before it fails by itself (a
+    /// self-paced backend's timeout; zero for one that never waits). The watchdog allows
+    /// this on top of its own bound, so that the backend's more specific fault comes first.
+    fn read_timeout(&self) -> Duration {
+        Duration::ZERO
+    }
 }
 
-/// Faults a test injects into a [`SimBackend`] (RELIABILITY 4, 7): each at a tick count.
+/// Faults a test injects (RELIABILITY 4, 6, 7): each at a tick count. Only a test's
+/// [`crate::rt::RtConfig`] carries any: `RtConfig::realtime()`/`fast()` (what the command
+/// line and the server use) have none, and no spec, request or command line reaches them.
+/// All but `panic_at` act in a [`SimBackend`]; `panic_at` acts in the worker's tick, on any
+/// backend.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Injection {
     /// `read` fails from this tick on.
@@ -108,6 +118,9 @@ pub struct Injection {
     pub freeze_at: Option<u64>,
     /// The tick sleeps this long at this tick (a stalled worker).
     pub stall_at: Option<(u64, Duration)>,
+    /// (job number, tick): the worker's tick panics there (a bug in the tick; job numbers
+    /// start at 1 per executor).
+    pub panic_at: Option<(u64, u64)>,
 }
 
 /// The output the simulated actuator really holds, visible from other threads (tests and

@@ -7,7 +7,7 @@
 use super::backend::{ArmConfig, SimBackend};
 use super::executor::{instrument_state, RtConfig, RtExecutor};
 use super::job::{Command, Job, JobPace, Outcome, Sample, WorkerEvent};
-use super::safety::SafetyConfig;
+use super::safety::{Fault, SafetyConfig};
 use crate::exec::{ExperimentEvent, SampleBlock, Status, BLOCK_SAMPLES};
 use crate::experiment::analyse::analyse;
 use crate::experiment::models::models;
@@ -135,15 +135,21 @@ impl Collector {
                 busy |= self.dispatch(&exec);
             }
             if self.current.is_some() && !exec.worker.alive.load(Ordering::Acquire) {
+                // The worker catches its panics; this is a thread that ended anyway (a
+                // panic while recovering): force the output safe here too.
+                if let Some(safe) = exec
+                    .worker
+                    .safe
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .as_ref()
+                {
+                    safe.force_safe();
+                }
                 let cur = self.current.take().expect("checked");
-                self.finish(
-                    &exec,
-                    cur,
-                    Outcome::Failed(super::safety::Fault::Watchdog(0)),
-                    None,
-                );
+                self.finish(&exec, cur, Outcome::Failed(Fault::WorkerDied), None);
                 exec.shared.lock().expect("executor state").fault =
-                    Some("the realtime worker thread died".into());
+                    Some(Fault::WorkerDied.to_string());
             }
             drop(exec);
             if !busy {
@@ -257,7 +263,7 @@ impl Collector {
                 }
             }
             WorkerEvent::Faulted(f) => {
-                exec.shared.lock().expect("executor state").fault = Some(f.to_string());
+                exec.shared.lock().expect("executor state").fault = Some(reason(exec, f));
             }
             WorkerEvent::Reset => {}
         }
@@ -335,13 +341,30 @@ impl Collector {
                 cur.id,
                 &cur.program,
                 State::Failed,
-                Some(f.to_string()),
+                Some(reason(exec, f)),
                 rec,
                 timing,
                 wall_s,
             ),
         };
         let _ = exec.events.send(event);
+    }
+}
+
+/// The reason of a fault as results and status give it: a panic with its message.
+fn reason(exec: &RtExecutor, f: Fault) -> String {
+    match f {
+        Fault::Panicked { .. } => {
+            let message = exec
+                .worker
+                .panic_message
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .clone()
+                .unwrap_or_default();
+            format!("{f} (panic: {message})")
+        }
+        _ => f.to_string(),
     }
 }
 
@@ -400,6 +423,10 @@ pub fn build_job(seq: u64, p: &Program, inst: &Instrument, cfg: &RtConfig) -> Jo
             safe_v: p.limiter.limits().safe_v,
             seed: p.spec.seed,
         },
+        panic_at: cfg
+            .inject
+            .panic_at
+            .and_then(|(job, k)| (job == seq).then_some(k)),
         safety: cfg.safety.unwrap_or_else(|| {
             SafetyConfig::for_instrument(inst.displacement_limit_um, p.sample_rate_hz)
         }),

@@ -48,6 +48,9 @@ pub struct Job {
     pub arm: ArmConfig,
     /// The safety bounds.
     pub safety: SafetyConfig,
+    /// The tick at which the tick panics (fault injection by a test: see
+    /// [`super::backend::Injection::panic_at`]); None in every job but a test's.
+    pub panic_at: Option<u64>,
     /// A backend to swap in before running (a fresh simulated plant per experiment); the
     /// old one comes back in this slot, to be dropped off-thread.
     pub backend: Option<Box<dyn Backend>>,

@@ -37,6 +37,14 @@ pub enum Fault {
     Overruns(u64),
     /// The watchdog found the worker stalled (ms).
     Watchdog(u32),
+    /// The worker panicked; did the watchdog force the safe output (else the worker
+    /// disarmed the backend by itself)?
+    Panicked {
+        /// The watchdog forced the safe output.
+        watchdog: bool,
+    },
+    /// The worker thread ended (the collector found it gone).
+    WorkerDied,
 }
 
 impl std::fmt::Display for Fault {
@@ -56,6 +64,15 @@ impl std::fmt::Display for Fault {
             }
             Self::Overruns(n) => write!(f, "overrun limit: {n} missed deadlines in the window"),
             Self::Watchdog(ms) => write!(f, "watchdog: the worker stalled for more than {ms} ms"),
+            Self::Panicked { watchdog: true } => write!(
+                f,
+                "the realtime worker panicked; the watchdog forced the safe output"
+            ),
+            Self::Panicked { watchdog: false } => write!(
+                f,
+                "the realtime worker panicked; the watchdog did not answer, the worker disarmed the backend"
+            ),
+            Self::WorkerDied => write!(f, "the realtime worker thread died"),
         }
     }
 }

@@ -1,19 +1,34 @@
 //! The independent watchdog (RELIABILITY 7): a thread of its own that forces the safe output
-//! when the worker stops ticking (stalled or panicked) while a job is armed or running.
+//! when the worker stops ticking (stalled or hung) or panics.
 //!
-//! Rule: while `busy`, the worker's heartbeat must advance at least every
-//! [`WATCHDOG_TIMEOUT`] (checked every [`WATCHDOG_POLL`]); otherwise the watchdog forces the
-//! safe value through the backend's [`super::backend::SafeOutput`] (for UDP: a safe packet
-//! through a cloned socket; the target's own host-silence timeout backs it up), and flags the
-//! stall, so the worker fails the job with a watchdog fault if it ever resumes.
+//! Rules, checked every [`WATCHDOG_POLL`]:
+//! - the worker panicked (`WorkerShared::panics` advanced; the panic wakes this thread as
+//!   it starts): trip at once;
+//! - the worker's heartbeat has not advanced for longer than the bound the worker set for
+//!   its job (`WorkerShared::stall_limit_ms`): [`WATCHDOG_TIMEOUT`] in a realtime job (plus
+//!   a self-paced backend's own read timeout), [`WATCHDOG_TIMEOUT_NO_DEADLINE`] in a
+//!   fast-pace job: trip.
+//!
+//! A trip forces the safe value through the armed backend's
+//! [`super::backend::SafeOutput`] (for UDP: a safe packet through a cloned socket; the
+//! target's own host-silence timeout backs it up) and counts it
+//! (`WorkerShared::watchdog_trips`); a stall trip also flags the stall
+//! (`WorkerShared::watchdog_ms`), so the worker fails the job with a watchdog fault if it
+//! ever resumes. After a panic the worker waits for the trip before it disarms the backend
+//! itself and fails the job (`Worker::recover`).
 
 use super::worker::WorkerShared;
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
+use std::sync::{Arc, PoisonError};
 use std::time::{Duration, Instant};
 
-/// Longest the worker may go without a tick while busy (VM hiccups reach several ms).
+/// Longest a realtime job's worker may go without a tick (VM hiccups reach several ms).
 pub const WATCHDOG_TIMEOUT: Duration = Duration::from_millis(50);
+/// Longest the worker may go without a heartbeat when no deadline is at stake: a fast-pace
+/// job (the simulated plant's time stops with the worker, so a stall harms nothing, but a
+/// hang must not leave the instrument running forever). Far above what a descheduled but
+/// healthy thread sees on a loaded machine.
+pub const WATCHDOG_TIMEOUT_NO_DEADLINE: Duration = Duration::from_secs(1);
 /// How often the watchdog looks.
 pub const WATCHDOG_POLL: Duration = Duration::from_millis(5);
 
@@ -25,25 +40,33 @@ pub fn spawn(shared: Arc<WorkerShared>) -> std::io::Result<std::thread::JoinHand
 }
 
 fn watch(shared: &Arc<WorkerShared>) {
+    let _ = shared.watchdog_thread.set(std::thread::current());
     let mut last = shared.heartbeat.load(Ordering::Relaxed);
+    let mut panics = shared.panics.load(Ordering::Acquire);
     let mut since = Instant::now();
     let mut tripped = false;
     while Arc::strong_count(shared) > 1 {
-        std::thread::sleep(WATCHDOG_POLL);
+        // Woken early by a panic (`WorkerShared::note_panic`).
+        std::thread::park_timeout(WATCHDOG_POLL);
+        let p = shared.panics.load(Ordering::Acquire);
+        if p != panics {
+            panics = p;
+            force_safe(shared);
+            tracing::error!("watchdog: the worker panicked, output forced safe");
+            continue;
+        }
         let beat = shared.heartbeat.load(Ordering::Relaxed);
-        let busy = shared.busy.load(Ordering::Acquire);
-        if beat != last || !busy {
+        let limit_ms = shared.stall_limit_ms.load(Ordering::Acquire);
+        if beat != last || limit_ms == 0 {
             last = beat;
             since = Instant::now();
             tripped = false;
             continue;
         }
         let stalled = since.elapsed();
-        if stalled >= WATCHDOG_TIMEOUT && !tripped {
+        if stalled >= Duration::from_millis(limit_ms.into()) && !tripped {
             tripped = true;
-            if let Some(safe) = shared.safe.lock().expect("safe-output slot").as_ref() {
-                safe.force_safe();
-            }
+            force_safe(shared);
             let ms = stalled.as_millis().clamp(1, u32::MAX as u128) as u32;
             shared.watchdog_ms.store(ms, Ordering::Release);
             tracing::error!(
@@ -52,4 +75,16 @@ fn watch(shared: &Arc<WorkerShared>) {
             );
         }
     }
+}
+
+fn force_safe(shared: &WorkerShared) {
+    if let Some(safe) = shared
+        .safe
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .as_ref()
+    {
+        safe.force_safe();
+    }
+    shared.watchdog_trips.fetch_add(1, Ordering::AcqRel);
 }

@@ -15,10 +15,13 @@ use super::backend::{Backend, SafeOutput};
 use super::job::{Command, Job, JobPace, Outcome, Sample, WorkerEvent};
 use super::pacer::{now_ns, Pacer, Policy, Wake};
 use super::safety::{Fault, Monitor};
+use super::watchdog::{WATCHDOG_POLL, WATCHDOG_TIMEOUT, WATCHDOG_TIMEOUT_NO_DEADLINE};
 use rtrb::{Consumer, Producer};
+use std::any::Any;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 /// State codes in [`WorkerShared::state`].
 pub mod state {
@@ -40,10 +43,25 @@ pub struct WorkerShared {
     pub state: AtomicU8,
     /// Advances on every tick and every idle poll.
     pub heartbeat: AtomicU64,
-    /// A job is armed or running: the watchdog watches.
-    pub busy: AtomicBool,
+    /// The longest the heartbeat may stop before the watchdog trips (ms), set by the
+    /// worker for the running job; 0 when no job runs (the watchdog then applies
+    /// [`WATCHDOG_TIMEOUT_NO_DEADLINE`]).
+    pub stall_limit_ms: AtomicU32,
     /// Set by the watchdog (the stall it saw, ms); the worker then fails the job.
     pub watchdog_ms: AtomicU32,
+    /// Times the watchdog forced the safe output.
+    pub watchdog_trips: AtomicU64,
+    /// Panics the worker caught (its tick or its idle loop); the watchdog forces the safe
+    /// output when this advances.
+    pub panics: AtomicU64,
+    /// The message of the last panic (written on the panic path, never in a tick).
+    pub panic_message: Mutex<Option<String>>,
+    /// The watchdog's trip count when the worker noted its last panic.
+    pub panic_trips_before: AtomicU64,
+    /// The panic being handled is counted already (by the panic hook).
+    pub panic_noted: AtomicBool,
+    /// The watchdog thread, woken at once by a panic.
+    pub watchdog_thread: std::sync::OnceLock<std::thread::Thread>,
     /// Ticks since start.
     pub ticks: AtomicU64,
     /// Ticks of the running job done.
@@ -58,6 +76,52 @@ pub struct WorkerShared {
     pub alive: AtomicBool,
     /// The armed backend's safe-output handle, for the watchdog.
     pub safe: Mutex<Option<Arc<dyn SafeOutput>>>,
+}
+
+impl WorkerShared {
+    /// Count a panic of the worker and wake the watchdog, once per panic: called by the
+    /// panic hook on the worker's thread as the panic starts (before the default hook
+    /// prints, which with a backtrace can take a long time), and by the recovery if
+    /// another hook replaced that one.
+    pub fn note_panic(&self) {
+        if self.panic_noted.swap(true, Ordering::AcqRel) {
+            return;
+        }
+        self.panic_trips_before.store(
+            self.watchdog_trips.load(Ordering::Acquire),
+            Ordering::Release,
+        );
+        self.panics.fetch_add(1, Ordering::AcqRel);
+        if let Some(t) = self.watchdog_thread.get() {
+            t.unpark();
+        }
+    }
+}
+
+thread_local! {
+    /// The shared state of the worker that runs on this thread, for the panic hook.
+    static WORKER_ON_THIS_THREAD: std::cell::RefCell<Option<Arc<WorkerShared>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Install (once per process) a panic hook that, on a worker's thread, notes the panic for
+/// the watchdog before handing over to the hook it replaced (on any other thread it only
+/// hands over).
+fn install_panic_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            let _ = WORKER_ON_THIS_THREAD.try_with(|w| {
+                if let Ok(w) = w.try_borrow() {
+                    if let Some(shared) = w.as_ref() {
+                        shared.note_panic();
+                    }
+                }
+            });
+            previous(info);
+        }));
+    });
 }
 
 /// The worker's ends of the rings.
@@ -90,6 +154,8 @@ pub struct Worker {
     fault: Option<Fault>,
     tick: u64,
     next: Option<Box<Job>>,
+    /// The number of the job between `run_job`'s start and its end (for a panic's report).
+    running: Option<u64>,
     held_events: [Option<WorkerEvent>; 8],
 }
 
@@ -97,6 +163,9 @@ pub struct Worker {
 const IDLE_POLL: Duration = Duration::from_micros(200);
 /// The longest ramp to the safe value (ticks at any rate: 1 s at 20 kHz).
 const MAX_RAMP_TICKS: u64 = 20_000;
+/// After a panic, how long the worker leaves the output to the watchdog before it disarms
+/// the backend itself (the watchdog looks every [`WATCHDOG_POLL`]).
+const PANIC_HANDOVER: Duration = Duration::from_millis(200);
 
 impl Worker {
     /// A worker on `backend`.
@@ -114,13 +183,30 @@ impl Worker {
             fault: None,
             tick: 0,
             next: None,
+            running: None,
             held_events: [None; 8],
         }
     }
 
-    /// Run until the command ring is abandoned (the executor dropped).
+    /// Run until the command ring is abandoned (the executor dropped). A panic (in a tick
+    /// or between jobs) is caught here: see [`Worker::recover`]; the worker then serves on,
+    /// in fault until a reset.
     pub fn run(mut self) {
         self.shared.alive.store(true, Ordering::Release);
+        install_panic_hook();
+        WORKER_ON_THIS_THREAD.with(|w| *w.borrow_mut() = Some(self.shared.clone()));
+        loop {
+            match catch_unwind(AssertUnwindSafe(|| self.serve())) {
+                Ok(()) => break,
+                Err(payload) => self.recover(payload),
+            }
+        }
+        WORKER_ON_THIS_THREAD.with(|w| *w.borrow_mut() = None);
+        self.backend.disarm();
+        self.shared.alive.store(false, Ordering::Release);
+    }
+
+    fn serve(&mut self) {
         loop {
             self.flush();
             self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
@@ -130,12 +216,64 @@ impl Worker {
             }
             match self.io.commands.pop() {
                 Ok(cmd) => self.idle_command(cmd),
-                Err(_) if self.io.commands.is_abandoned() => break,
+                Err(_) if self.io.commands.is_abandoned() => return,
                 Err(_) => std::thread::sleep(IDLE_POLL),
             }
         }
-        self.backend.disarm();
-        self.shared.alive.store(false, Ordering::Release);
+    }
+
+    /// After a panic (RELIABILITY 7), on the worker thread but outside any tick. The job
+    /// that panicked unwound (dropped here: a panic is the one path on which the worker
+    /// frees memory). The thread that panicked is not trusted with the output: the panic
+    /// was noted as it started (the panic hook), which wakes the independent watchdog to
+    /// force the safe output; once the watchdog has done so (or after [`PANIC_HANDOVER`]),
+    /// the worker disarms the backend as a second line, latches [`Fault::Panicked`], and
+    /// ends the job failed. It then serves on in fault: a reset makes it usable again.
+    fn recover(&mut self, payload: Box<dyn Any + Send>) {
+        self.shared.note_panic();
+        let message = match (
+            payload.downcast_ref::<&str>(),
+            payload.downcast_ref::<String>(),
+        ) {
+            (Some(s), _) => (*s).to_string(),
+            (None, Some(s)) => s.clone(),
+            (None, None) => "no message".to_string(),
+        };
+        drop(payload);
+        *self
+            .shared
+            .panic_message
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(message);
+        let trips = self.shared.panic_trips_before.load(Ordering::Acquire);
+        let t = Instant::now();
+        while self.shared.watchdog_trips.load(Ordering::Acquire) == trips
+            && t.elapsed() < PANIC_HANDOVER
+        {
+            // Not a stall: the watchdog's panic rule, not its stall rule, is what acts.
+            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            std::thread::sleep(WATCHDOG_POLL / 5);
+        }
+        let watchdog = self.shared.watchdog_trips.load(Ordering::Acquire) != trips;
+        self.shared.stall_limit_ms.store(0, Ordering::Release);
+        // The backend's own state may be what panicked: a panic in `disarm` is swallowed
+        // (the watchdog's safe output and the hardware's own timeout stand).
+        let _ = catch_unwind(AssertUnwindSafe(|| self.backend.disarm()));
+        let f = Fault::Panicked { watchdog };
+        self.shared.panic_noted.store(false, Ordering::Release);
+        self.latch(f);
+        if let Some(job) = self.running.take() {
+            self.event(WorkerEvent::Ended {
+                job,
+                outcome: Outcome::Failed(f),
+                ticks: self.shared.job_done.load(Ordering::Relaxed),
+                missed: 0,
+                dropped: 0,
+                lost: 0,
+                late: 0,
+                wall_ns: 0,
+            });
+        }
     }
 
     fn idle_command(&mut self, cmd: Command) {
@@ -190,6 +328,7 @@ impl Worker {
                 return;
             }
             job = back;
+            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
             std::thread::sleep(IDLE_POLL);
         }
     }
@@ -201,6 +340,7 @@ impl Worker {
             self.end(job, Outcome::Failed(f), 0, Stats::default());
             return;
         }
+        self.running = Some(seq);
         if let Some(b) = job.backend.take() {
             job.backend = Some(std::mem::replace(&mut self.backend, b));
         }
@@ -215,16 +355,18 @@ impl Worker {
             self.end(job, Outcome::Failed(f), 0, Stats::default());
             return;
         }
-        *self.shared.safe.lock().expect("safe-output slot") = Some(self.backend.safe_output());
-        // The watchdog watches realtime jobs; a fast job drives only the in-process
-        // simulator, whose time stops with the worker.
+        *self
+            .shared
+            .safe
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(self.backend.safe_output());
         self.shared
-            .busy
-            .store(job.pace == JobPace::Realtime, Ordering::Release);
+            .stall_limit_ms
+            .store(stall_limit_ms(job.pace, &*self.backend), Ordering::Release);
         self.event(WorkerEvent::Started { job: seq });
         self.shared.state.store(state::RUNNING, Ordering::Release);
         let (outcome, k, stats) = assert_no_alloc::assert_no_alloc(|| self.ticks(&mut job));
-        self.shared.busy.store(false, Ordering::Release);
+        self.shared.stall_limit_ms.store(0, Ordering::Release);
         self.backend.disarm();
         if let Outcome::Failed(f) = outcome {
             self.latch(f);
@@ -235,6 +377,7 @@ impl Worker {
     }
 
     fn end(&mut self, job: Box<Job>, outcome: Outcome, ticks: u64, s: Stats) {
+        self.running = None;
         self.event(WorkerEvent::Ended {
             job: job.seq,
             outcome,
@@ -305,6 +448,9 @@ impl Worker {
         }
         let y = self.backend.read().map_err(|e| fail(Fault::Backend(e)))?;
         mon.check_sensor(y, job.closed_loop).map_err(fail)?;
+        if job.panic_at == Some(k) {
+            injected_panic(job.seq, k);
+        }
         let r = job.reference.at(k);
         let u_cmd = job.controller.compute(r, y);
         let u = job.limiter.apply(u_cmd);
@@ -383,6 +529,26 @@ impl Worker {
             }
         }
     }
+}
+
+/// The watchdog's stall bound for a job (ms): [`WATCHDOG_TIMEOUT`] in realtime pace, plus
+/// the longest a self-paced backend's `read` may wait for the hardware before it fails on
+/// its own (so that the backend's more specific fault comes first); in fast pace, where no
+/// deadline is at stake, [`WATCHDOG_TIMEOUT_NO_DEADLINE`].
+fn stall_limit_ms(pace: JobPace, backend: &dyn Backend) -> u32 {
+    let d = match pace {
+        JobPace::Realtime => WATCHDOG_TIMEOUT + backend.read_timeout(),
+        JobPace::Fast => WATCHDOG_TIMEOUT_NO_DEADLINE,
+    };
+    d.as_millis().clamp(1, u128::from(u32::MAX)) as u32
+}
+
+/// The fault injection of [`super::backend::Injection::panic_at`]: only a test's
+/// `RtConfig` sets it; no spec, request or command line reaches it.
+#[cold]
+#[inline(never)]
+fn injected_panic(job: u64, k: u64) -> ! {
+    panic!("injected panic (Injection::panic_at) at tick {k} of job {job}")
 }
 
 /// Counters of one job.

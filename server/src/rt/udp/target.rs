@@ -6,9 +6,12 @@
 //! output and count it missed), advance the plant one period, send measurement k. No
 //! command for [`HOST_TIMEOUT_TICKS`] ticks: the target goes to its safe output by itself,
 //! sends a last measurement with [`FAULT_HOST_TIMEOUT`] and waits for a new `Arm`.
+//!
+//! Each session's end (disarmed, or stopped by fault bits) is one line on stderr with the
+//! output the plant then holds: what a test of the host reads to see the target go safe.
 
 use super::protocol::{
-    Packet, FAULT_HOST_TIMEOUT, FAULT_SAFE_REQUESTED, HOST_TIMEOUT_TICKS, MAX_LEN,
+    fault_names, Packet, FAULT_HOST_TIMEOUT, FAULT_SAFE_REQUESTED, HOST_TIMEOUT_TICKS, MAX_LEN,
 };
 use crate::rt::pacer::now_ns;
 use piezo_control::plant::{Plant, PlantModel};
@@ -95,7 +98,8 @@ fn run(
                     silent = 0;
                 }
                 Some(Packet::Disarm) => {
-                    plant.write(safe_v);
+                    let held = plant.write(safe_v);
+                    eprintln!("sim-target: disarmed; output {held} V, safe value {safe_v} V");
                     return send(sock, host, Packet::Disarmed);
                 }
                 Some(Packet::Safe) => faults |= FAULT_SAFE_REQUESTED,
@@ -103,7 +107,11 @@ fn run(
             }
         }
         if faults != 0 {
-            plant.write(safe_v);
+            let held = plant.write(safe_v);
+            eprintln!(
+                "sim-target: stopped ({}); output {held} V, safe value {safe_v} V",
+                fault_names(faults)
+            );
             return send(
                 sock,
                 host,
@@ -119,7 +127,11 @@ fn run(
         }
         if silent >= HOST_TIMEOUT_TICKS {
             faults |= FAULT_HOST_TIMEOUT;
-            plant.write(safe_v);
+            let held = plant.write(safe_v);
+            eprintln!(
+                "sim-target: stopped ({}); output {held} V, safe value {safe_v} V",
+                fault_names(faults)
+            );
             return send(
                 sock,
                 host,
