@@ -12,20 +12,24 @@ use std::sync::Arc;
 pub enum PlantUri {
     /// The in-process simulator with a preset (`sim:paper`, `sim:nominal`).
     Sim(PlantName),
-    /// A UDP hardware-in-the-loop target (`udp://HOST:PORT`).
+    /// A UDP hardware-in-the-loop target (`udp://HOST:PORT[?timeout_ms=N]`; what follows
+    /// `udp://`, as given: see `rt::udp::driver::UdpTarget`).
     Udp(String),
 }
 
 impl PlantUri {
-    /// Parse `sim:paper`, `sim:nominal` or `udp://HOST:PORT`.
+    /// Parse `sim:paper`, `sim:nominal` or `udp://HOST:PORT[?timeout_ms=N]`.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s {
             "sim:paper" => Ok(Self::Sim(PlantName::Paper)),
             "sim:nominal" => Ok(Self::Sim(PlantName::Nominal)),
             _ => match s.strip_prefix("udp://") {
-                Some(addr) if !addr.is_empty() => Ok(Self::Udp(addr.to_string())),
+                Some(rest) => {
+                    crate::rt::udp::driver::UdpTarget::parse(rest)?;
+                    Ok(Self::Udp(rest.to_string()))
+                }
                 _ => Err(format!(
-                    "unknown plant {s:?}: expected sim:paper, sim:nominal or udp://HOST:PORT"
+                    "unknown plant {s:?}: expected sim:paper, sim:nominal or udp://HOST:PORT[?timeout_ms=N]"
                 )),
             },
         }

@@ -33,7 +33,7 @@ enum Command {
         /// Also write data.csv and figure.svg (and figure.png, result.json) here.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// sim:paper, sim:nominal or udp://HOST:PORT.
+        /// sim:paper, sim:nominal or udp://HOST:PORT[?timeout_ms=N].
         #[arg(long, default_value = "sim:paper")]
         plant: String,
     },
@@ -45,6 +45,9 @@ enum Command {
         /// sim:paper or sim:nominal.
         #[arg(long, default_value = "sim:paper")]
         plant: String,
+        /// Go to the safe output when the host sends no command for this long (ms).
+        #[arg(long, default_value_t = piezo_lab::rt::udp::protocol::DEFAULT_HOST_TIMEOUT_MS)]
+        host_timeout_ms: u32,
     },
     /// Measure the realtime loop: period error, missed deadlines, highest rate sustained.
     BenchRt {
@@ -80,7 +83,7 @@ enum Command {
     },
     /// The instrument: experiment executor, HTTP server, telemetry and the panel.
     Serve {
-        /// sim:paper, sim:nominal or udp://HOST:PORT.
+        /// sim:paper, sim:nominal or udp://HOST:PORT[?timeout_ms=N].
         #[arg(long, default_value = "sim:paper")]
         plant: String,
         /// Where to listen; anything but loopback needs a token.
@@ -98,12 +101,16 @@ enum Command {
     },
 }
 
-fn sim_target(listen: &str, plant: &str) -> anyhow::Result<()> {
+fn sim_target(listen: &str, plant: &str, host_timeout_ms: u32) -> anyhow::Result<()> {
     let model = match PlantUri::parse(plant).map_err(anyhow::Error::msg)? {
         PlantUri::Sim(p) => piezo_lab::rt::backend::preset_model(p),
         PlantUri::Udp(_) => anyhow::bail!("--plant must be sim:paper or sim:nominal"),
     };
-    piezo_lab::rt::udp::target::serve(listen, model).context("sim-target")
+    anyhow::ensure!(
+        (1..=1000).contains(&host_timeout_ms),
+        "--host-timeout-ms must be 1 to 1000 ms, got {host_timeout_ms}"
+    );
+    piezo_lab::rt::udp::target::serve(listen, model, host_timeout_ms).context("sim-target")
 }
 
 fn bench_rt(rate: f64, seconds: f64, policy: &str, fifo: bool, sweep: bool) -> anyhow::Result<()> {
@@ -225,7 +232,11 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
-        Command::SimTarget { listen, plant } => exit_code(sim_target(&listen, &plant)),
+        Command::SimTarget {
+            listen,
+            plant,
+            host_timeout_ms,
+        } => exit_code(sim_target(&listen, &plant, host_timeout_ms)),
         Command::BenchRt {
             rate,
             seconds,

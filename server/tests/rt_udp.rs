@@ -1,14 +1,25 @@
 //! Hardware in the loop over UDP on 127.0.0.1 against a real `piezo-lab sim-target` child
 //! process: the step settles as it does in process; killing the target mid-run fails the
 //! run within a second with a reason; the target goes safe by itself when the host falls
-//! silent; a panicking tick makes the watchdog put the target's output at the safe value,
-//! and the instrument runs again after a reset.
+//! silent; a target that falls silent (SIGSTOP) faults the run within the default few-ms
+//! host timeout; a panicking tick makes the watchdog put the target's output at the safe
+//! value, and the instrument runs again after a reset.
+//!
+//! Timeouts: the host's timeout on the target (`udp://…?timeout_ms=N`, default 5 ms) and
+//! the target's on the host (`sim-target --host-timeout-ms`, default 20 ms) are what real
+//! firmware on a dedicated peer meets with a wide margin. Here the target is a process on
+//! a shared 2-CPU VM that a parallel build starves for tens of ms, so the tests that are
+//! about something else (settling, a killed target, a panic) set both to
+//! [`LOADED_VM_TIMEOUT_MS`]; the tests about the timeouts use the defaults.
 
 use piezo_lab::exec::{Executor, ExperimentEvent, InstrumentState};
 use piezo_lab::experiment::execute::{execute_with, prepare, RunError};
 use piezo_lab::experiment::{ExperimentResult, State};
 use piezo_lab::instrument::{Instrument, PlantUri};
-use piezo_lab::rt::udp::protocol::{Packet, FAULT_HOST_TIMEOUT, MAX_LEN};
+use piezo_lab::rt::udp::driver::UdpTarget;
+use piezo_lab::rt::udp::protocol::{
+    Packet, DEFAULT_TARGET_TIMEOUT_MS, FAULT_HOST_TIMEOUT, MAX_LEN,
+};
 use piezo_lab::rt::{RtConfig, RtExecutor};
 use piezo_lab::spec::PlantName;
 use std::io::{BufRead, BufReader};
@@ -61,10 +72,30 @@ impl Target {
     }
 }
 
+/// Both timeouts for the tests that are not about them (see the top of the file).
+const LOADED_VM_TIMEOUT_MS: u32 = 250;
+
+/// A target with the default host timeout.
 fn target() -> Target {
+    target_with(&[])
+}
+
+/// A target with a host timeout that a starved target process survives.
+fn tolerant_target() -> Target {
+    target_with(&["--host-timeout-ms", &LOADED_VM_TIMEOUT_MS.to_string()])
+}
+
+/// The instrument on `t`, with the host timeout that a starved target survives.
+fn tolerant_instrument(t: &Target) -> Instrument {
+    let uri = format!("udp://{}?timeout_ms={LOADED_VM_TIMEOUT_MS}", t.addr);
+    Instrument::new(PlantUri::parse(&uri).unwrap())
+}
+
+fn target_with(extra: &[&str]) -> Target {
     let addr = format!("127.0.0.1:{}", free_port());
     let mut child = Command::new(env!("CARGO_BIN_EXE_piezo-lab"))
         .args(["sim-target", "--listen", &addr, "--plant", "sim:paper"])
+        .args(extra)
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -100,8 +131,8 @@ fn metric(r: &piezo_lab::experiment::ExperimentResult, m: &str) -> f64 {
 #[test]
 fn a_step_over_udp_settles_as_in_process() {
     let _one = serial();
-    let t = target();
-    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
+    let t = tolerant_target();
+    let hw = tolerant_instrument(&t);
     let (r, rec) = execute_with(prepare(STEP, &hw).unwrap(), &hw, tolerant()).unwrap();
     let sim = Instrument::new(PlantUri::Sim(PlantName::Paper));
     let (f, _) = execute_with(prepare(STEP, &sim).unwrap(), &sim, RtConfig::fast()).unwrap();
@@ -129,8 +160,8 @@ fn a_step_over_udp_settles_as_in_process() {
 #[test]
 fn killing_the_target_fails_the_run_within_a_second() {
     let _one = serial();
-    let mut t = target();
-    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
+    let mut t = tolerant_target();
+    let hw = tolerant_instrument(&t);
     let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
     let p = prepare(long, &hw).unwrap();
     let run = std::thread::spawn(move || {
@@ -138,12 +169,23 @@ fn killing_the_target_fails_the_run_within_a_second() {
         (r, Instant::now())
     });
     std::thread::sleep(Duration::from_millis(700));
+    assert!(
+        !run.is_finished(),
+        "the run ended before the target was killed"
+    );
     t.child.kill().unwrap();
     let killed = Instant::now();
     let (r, ended) = run.join().unwrap();
     assert!(ended.duration_since(killed) < Duration::from_secs(1));
+    // A killed target falls silent: the silence timeout (here LOADED_VM_TIMEOUT_MS) ends
+    // the run, or an I/O error if an ICMP port-unreachable answers a command sent after
+    // the kill.
     match r {
-        Err(RunError::Failed(m)) => assert!(m.contains("backend fault"), "{m}"),
+        Err(RunError::Failed(m)) => assert!(
+            m.contains(&format!("silent for more than {LOADED_VM_TIMEOUT_MS} ms"))
+                || m.contains("backend fault: I/O error"),
+            "{m}"
+        ),
         other => panic!("expected a failure, got {:?}", other.map(|r| r.0.state)),
     }
 }
@@ -217,8 +259,8 @@ fn next_end(rx: &mut tokio::sync::broadcast::Receiver<ExperimentEvent>) -> Box<E
 #[test]
 fn a_panicking_tick_makes_the_target_safe_and_reset_recovers() {
     let _one = serial();
-    let t = target();
-    let hw = Instrument::new(PlantUri::Udp(t.addr.clone()));
+    let t = tolerant_target();
+    let hw = tolerant_instrument(&t);
     let mut cfg = tolerant();
     cfg.inject.panic_at = Some((1, 2000));
     let exec = RtExecutor::start(hw.clone(), cfg).unwrap();
@@ -263,4 +305,74 @@ fn assert_at_safe_value(line: &str) {
     let codes = (1u64 << dac.bits.expect("the paper plant has a DAC resolution")) - 1;
     let lsb_v = (dac.max_v - dac.min_v) / codes as f64;
     assert!((held_v - safe_v).abs() <= lsb_v / 2.0 + 1e-12, "{line}");
+}
+
+/// The issue's "a target silent for a few ms is a fault", with the default timeout: the
+/// target process is stopped (SIGSTOP) as soon as the run has started; the run fails
+/// with "silent for more than 5 ms" well within a second. (The stop comes within a few ms
+/// of the first tick, so a loaded machine has next to no time to starve the target into a
+/// spurious timeout first; if it did, the check before the stop says so.)
+#[test]
+fn a_silent_target_faults_the_run_within_the_default_timeout() {
+    let _one = serial();
+    let t = tolerant_target(); // its own host timeout is not what this test is about
+    let hw = Instrument::new(PlantUri::parse(&format!("udp://{}", t.addr)).unwrap());
+    assert_eq!(
+        UdpTarget::parse(&t.addr).unwrap().timeout_ms,
+        DEFAULT_TARGET_TIMEOUT_MS
+    );
+    let exec = RtExecutor::start(hw.clone(), tolerant()).unwrap();
+    let mut rx = exec.events();
+    let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
+    exec.submit("s".into(), prepare(long, &hw).unwrap())
+        .unwrap();
+    loop {
+        match rx.blocking_recv().unwrap() {
+            ExperimentEvent::Started { .. } => break,
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!(
+        exec.status().state,
+        InstrumentState::Running,
+        "the run faulted before the target was stopped"
+    );
+    assert!(
+        rx.try_recv().is_err(),
+        "the run ended before the target was stopped"
+    );
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(t.child.id() as i32, libc::SIGSTOP) }, 0);
+    let stopped = Instant::now();
+    let r = next_end(&mut rx);
+    let took = stopped.elapsed();
+    // SAFETY: as above; let the target run again so that it can be killed and reaped.
+    unsafe { libc::kill(t.child.id() as i32, libc::SIGCONT) };
+    assert_eq!(r.state, State::Failed);
+    let e = r.error.unwrap();
+    assert!(
+        e.contains(&format!(
+            "silent for more than {DEFAULT_TARGET_TIMEOUT_MS} ms"
+        )),
+        "{e}"
+    );
+    assert!(took < Duration::from_secs(1), "{took:?}");
+    assert!(matches!(exec.status().state, InstrumentState::Fault(_)));
+}
+
+#[test]
+fn the_timeout_is_part_of_the_plant_uri_and_validated() {
+    let uri = "udp://127.0.0.1:5555?timeout_ms=7";
+    let p = PlantUri::parse(uri).unwrap();
+    assert_eq!(p.to_string(), uri, "the health endpoint shows it as given");
+    assert_eq!(p, PlantUri::Udp("127.0.0.1:5555?timeout_ms=7".into()));
+    for bad in [
+        "timeout_ms=0",
+        "timeout_ms=1001",
+        "timeout_ms=fast",
+        "timeout=5",
+    ] {
+        let e = PlantUri::parse(&format!("udp://127.0.0.1:5555?{bad}")).unwrap_err();
+        assert!(e.contains("timeout_ms"), "{bad}: {e}");
+    }
 }

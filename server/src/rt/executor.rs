@@ -78,7 +78,7 @@ impl RtExecutor {
         let backend: Box<dyn Backend> = match &inst.plant {
             PlantUri::Sim(p) => Box::new(SimBackend::new(super::backend::preset_model(*p))),
             PlantUri::Udp(addr) => {
-                Box::new(UdpBackend::connect(addr).map_err(|e| format!("{addr}: {e}"))?)
+                Box::new(UdpBackend::connect(addr).map_err(|e| format!("udp://{addr}: {e}"))?)
             }
         };
         let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(job::COMMAND_CAPACITY);

@@ -40,12 +40,17 @@ pub const VERSION: u16 = 1;
 pub const HEADER_LEN: usize = 12;
 /// Largest packet.
 pub const MAX_LEN: usize = 64;
-/// The host's timeout on the target: no measurement for this long is a fault (ms). 20 ms:
-/// this VM stalls processes for several ms (docs/PERFORMANCE.md); a lab PC can use 2 ms.
-pub const TARGET_TIMEOUT_MS: u32 = 20;
-/// The target's timeout on the host: no command for this many ticks (20 ms at 20 kHz) →
-/// the target goes to its safe output on its own.
-pub const HOST_TIMEOUT_TICKS: u64 = 400;
+/// The host's timeout on the target by default: no measurement for this long is a fault
+/// (ms). 5 ms is 100 periods at 20 kHz: firmware on a dedicated microcontroller or DAQ
+/// sends one every period and never comes near it; a plant URI can set another
+/// (`udp://HOST:PORT?timeout_ms=N`, [`TARGET_TIMEOUT_MS_RANGE`]; docs/HARDWARE.md).
+pub const DEFAULT_TARGET_TIMEOUT_MS: u32 = 5;
+/// The host timeouts a plant URI may set (ms): at least one, at most a second (a silent
+/// target always ends the run within a second).
+pub const TARGET_TIMEOUT_MS_RANGE: std::ops::RangeInclusive<u32> = 1..=1000;
+/// The target's timeout on the host by default (`sim-target --host-timeout-ms`): no
+/// command for this long → the target goes to its safe output on its own (ms).
+pub const DEFAULT_HOST_TIMEOUT_MS: u32 = 20;
 
 /// Packet kinds.
 #[derive(Debug, Clone, Copy, PartialEq)]

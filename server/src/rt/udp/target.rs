@@ -4,21 +4,21 @@
 //! Per target tick k (deadline `t0 + k·T`, spin-waited while polling the socket): apply the
 //! command that answered measurement k−1 if it arrived in time (else hold the previous
 //! output and count it missed), advance the plant one period, send measurement k. No
-//! command for [`HOST_TIMEOUT_TICKS`] ticks: the target goes to its safe output by itself,
+//! command for `host_timeout_ms` (default
+//! [`super::protocol::DEFAULT_HOST_TIMEOUT_MS`], counted in the target's own ticks): the
+//! target goes to its safe output by itself,
 //! sends a last measurement with [`FAULT_HOST_TIMEOUT`] and waits for a new `Arm`.
 //!
 //! Each session's end (disarmed, or stopped by fault bits) is one line on stderr with the
 //! output the plant then holds: what a test of the host reads to see the target go safe.
 
-use super::protocol::{
-    fault_names, Packet, FAULT_HOST_TIMEOUT, FAULT_SAFE_REQUESTED, HOST_TIMEOUT_TICKS, MAX_LEN,
-};
+use super::protocol::{fault_names, Packet, FAULT_HOST_TIMEOUT, FAULT_SAFE_REQUESTED, MAX_LEN};
 use crate::rt::pacer::now_ns;
 use piezo_control::plant::{Plant, PlantModel};
 use std::net::{SocketAddr, UdpSocket};
 
-/// Serve forever on `listen`.
-pub fn serve(listen: &str, model: PlantModel) -> std::io::Result<()> {
+/// Serve forever on `listen`; a host silent for `host_timeout_ms` makes the target go safe.
+pub fn serve(listen: &str, model: PlantModel, host_timeout_ms: u32) -> std::io::Result<()> {
     let sock = UdpSocket::bind(listen)?;
     eprintln!("sim-target listening on {}", sock.local_addr()?);
     let mut buf = [0u8; MAX_LEN];
@@ -36,7 +36,16 @@ pub fn serve(listen: &str, model: PlantModel) -> std::io::Result<()> {
                 continue;
             };
             send(&sock, from, Packet::Armed { seq })?;
-            run(&sock, from, plant, rate_hz, safe_v)?;
+            let host_timeout_ticks = (f64::from(host_timeout_ms) * 1e-3 * rate_hz).ceil() as u64;
+            eprintln!("sim-target: armed at {rate_hz} Hz, safe value {safe_v} V");
+            run(
+                &sock,
+                from,
+                plant,
+                rate_hz,
+                safe_v,
+                host_timeout_ticks.max(1),
+            )?;
         }
     }
 }
@@ -55,6 +64,7 @@ fn run(
     mut plant: Plant,
     rate_hz: f64,
     safe_v: f64,
+    host_timeout_ticks: u64,
 ) -> std::io::Result<()> {
     sock.set_nonblocking(true)?;
     let period = (1e9 / rate_hz) as u64;
@@ -125,7 +135,7 @@ fn run(
                 silent += 1;
             }
         }
-        if silent >= HOST_TIMEOUT_TICKS {
+        if silent >= host_timeout_ticks {
             faults |= FAULT_HOST_TIMEOUT;
             let held = plant.write(safe_v);
             eprintln!(
