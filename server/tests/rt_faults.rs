@@ -253,6 +253,88 @@ fn a_panicking_tick_fails_the_experiment_and_the_executor_recovers_after_reset()
     assert_eq!(exec.status().state, InstrumentState::Idle);
 }
 
+/// Between jobs (DESIGN.md idle / fault, docs/REALTIME.md "Idle"): the backend is disarmed
+/// and holds the safe value; the worker ticks nothing, but the watchdog still watches it.
+/// A healthy idle worker is never tripped; one that stops (here: a worker that is not run
+/// at all after its first job, as a hung one would be) has the output forced safe within
+/// WATCHDOG_TIMEOUT_NO_DEADLINE and, when it runs again, latches a watchdog fault until a
+/// reset.
+#[test]
+fn an_idle_worker_holds_the_safe_output_and_the_watchdog_watches_it() {
+    let i = inst();
+    let p = prepare(STEP, &i).unwrap();
+    let cfg = tolerant(RtConfig::fast());
+    let mut job = build_job(1, &p, &i, &cfg);
+    let sim = SimBackend::new(piezo_control::presets::paper_plant());
+    let out = sim.output();
+    job.backend = Some(Box::new(sim));
+    let (mut w, mut ends, shared) = with_rings(
+        Box::new(SimBackend::new(piezo_control::presets::paper_plant())),
+        pacing(),
+    );
+    w.run_job(Box::new(job));
+    let (_, outcome) = events_until_end(&mut ends.events, 1);
+    assert_eq!(outcome, Outcome::Done);
+    assert_eq!(
+        out.applied_v(),
+        i.limits.safe_v,
+        "idle: the output is at the safe value"
+    );
+    assert_eq!(shared.state.load(Ordering::Acquire), state::IDLE);
+
+    let dog = watchdog::spawn(shared.clone()).unwrap();
+    let t = Instant::now();
+    while shared.watchdog_trips.load(Ordering::Acquire) == 0 {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "the watchdog never tripped"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(t.elapsed() >= watchdog::WATCHDOG_TIMEOUT_NO_DEADLINE);
+    assert!(out.forced(), "the watchdog forced the safe output");
+    assert_eq!(out.applied_v(), i.limits.safe_v);
+
+    let worker = std::thread::spawn(move || w.run());
+    let t = Instant::now();
+    let fault = loop {
+        assert!(t.elapsed() < Duration::from_secs(10), "no fault latched");
+        match ends.events.pop() {
+            Ok(WorkerEvent::Faulted(f)) => break f,
+            Ok(e) => panic!("{e:?}"),
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        }
+    };
+    assert!(
+        matches!(fault, Fault::Watchdog(ms) if ms >= 1000),
+        "{fault:?}"
+    );
+    assert_eq!(shared.state.load(Ordering::Acquire), state::FAULT);
+    assert!(ends.commands.push(Command::Reset).is_ok());
+    let t = Instant::now();
+    while shared.state.load(Ordering::Acquire) != state::IDLE {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "the reset was not served"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // Idle and running: no trip however long it idles (here 1.5 bounds).
+    let trips = shared.watchdog_trips.load(Ordering::Acquire);
+    std::thread::sleep(watchdog::WATCHDOG_TIMEOUT_NO_DEADLINE * 3 / 2);
+    assert_eq!(shared.watchdog_trips.load(Ordering::Acquire), trips);
+    assert_eq!(shared.state.load(Ordering::Acquire), state::IDLE);
+    let job = build_job(2, &p, &i, &cfg);
+    assert!(ends.commands.push(Command::Load(Box::new(job))).is_ok());
+    let (_, outcome) = events_until_end(&mut ends.events, 2);
+    assert_eq!(outcome, Outcome::Done);
+    while ends.returns.pop().is_ok() {}
+    drop(ends);
+    worker.join().unwrap();
+    drop(shared);
+    dog.join().unwrap();
+}
+
 /// Drive a worker on this thread; every sample it wrote, and how the job ended.
 fn drive(
     reference: Reference,

@@ -1,6 +1,7 @@
 //! The realtime worker (DESIGN.md "Threads and data flow"): one thread owns the backend and
 //! the running program and ticks at the loop rate; a collector thread records, analyses and
-//! publishes; a watchdog forces the safe output if the worker stalls. See docs/REALTIME.md.
+//! publishes; a watchdog forces the safe output if the worker stalls or panics. See
+//! docs/REALTIME.md.
 //!
 //! Files: [`backend`] (the hardware trait and the in-process simulator), [`udp`] (the UDP
 //! hardware-in-the-loop protocol, driver and simulated target), [`pacer`] (absolute

@@ -7,14 +7,15 @@
 //! - the worker's heartbeat has not advanced for longer than the bound the worker set for
 //!   its job (`WorkerShared::stall_limit_ms`): [`WATCHDOG_TIMEOUT`] in a realtime job (plus
 //!   a self-paced backend's own read timeout), [`WATCHDOG_TIMEOUT_NO_DEADLINE`] in a
-//!   fast-pace job: trip.
+//!   fast-pace job and between jobs (idle, arming, fault: the idle worker beats every
+//!   200 µs): trip.
 //!
 //! A trip forces the safe value through the armed backend's
 //! [`super::backend::SafeOutput`] (for UDP: a safe packet through a cloned socket; the
 //! target's own host-silence timeout backs it up) and counts it
 //! (`WorkerShared::watchdog_trips`); a stall trip also flags the stall
 //! (`WorkerShared::watchdog_ms`), so the worker fails the job with a watchdog fault if it
-//! ever resumes. After a panic the worker waits for the trip before it disarms the backend
+//! ever resumes, or latches a watchdog fault if it was idle. After a panic the worker waits for the trip before it disarms the backend
 //! itself and fails the job (`Worker::recover`).
 
 use super::worker::WorkerShared;
@@ -26,8 +27,10 @@ use std::time::{Duration, Instant};
 pub const WATCHDOG_TIMEOUT: Duration = Duration::from_millis(50);
 /// Longest the worker may go without a heartbeat when no deadline is at stake: a fast-pace
 /// job (the simulated plant's time stops with the worker, so a stall harms nothing, but a
-/// hang must not leave the instrument running forever). Far above what a descheduled but
-/// healthy thread sees on a loaded machine.
+/// hang must not leave the instrument running forever) and between jobs (the output is
+/// held safe by the disarmed hardware, but a hung worker must show as a fault, not as an
+/// idle instrument that never starts anything). Far above what a descheduled but healthy
+/// thread sees on a loaded machine.
 pub const WATCHDOG_TIMEOUT_NO_DEADLINE: Duration = Duration::from_secs(1);
 /// How often the watchdog looks.
 pub const WATCHDOG_POLL: Duration = Duration::from_millis(5);
@@ -56,15 +59,18 @@ fn watch(shared: &Arc<WorkerShared>) {
             continue;
         }
         let beat = shared.heartbeat.load(Ordering::Relaxed);
-        let limit_ms = shared.stall_limit_ms.load(Ordering::Acquire);
-        if beat != last || limit_ms == 0 {
+        let limit = match shared.stall_limit_ms.load(Ordering::Acquire) {
+            0 => WATCHDOG_TIMEOUT_NO_DEADLINE,
+            ms => Duration::from_millis(ms.into()),
+        };
+        if beat != last {
             last = beat;
             since = Instant::now();
             tripped = false;
             continue;
         }
         let stalled = since.elapsed();
-        if stalled >= Duration::from_millis(limit_ms.into()) && !tripped {
+        if stalled >= limit && !tripped {
             tripped = true;
             force_safe(shared);
             let ms = stalled.as_millis().clamp(1, u32::MAX as u128) as u32;

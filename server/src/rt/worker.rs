@@ -6,10 +6,13 @@
 //! tick never allocates, locks, logs or blocks (it runs inside `assert_no_alloc`); the job
 //! came in boxed and goes back through the return ring to be dropped off-thread.
 //!
-//! States (DESIGN.md): idle (nothing armed, output at the safe value) → armed (the backend
-//! said it is ready; the limiter starts at the safe value, so the output ramps from there)
-//! → running → idle, and → fault from anywhere: the output ramps to the safe value at the
-//! slew limit, the backend is disarmed, the fault latches until a `Reset` command.
+//! States (DESIGN.md): idle (nothing armed, the disarmed backend holds the safe value; no
+//! ticks, command polls every 200 µs under the watchdog) → armed (arming; the limiter
+//! starts at the safe value, so the output ramps from there; the first tick follows `arm`
+//! at once) → running → idle, and → fault from anywhere: the output ramps to the safe value
+//! at the slew limit, the backend is disarmed, the fault latches until a `Reset` command.
+//! A panic is caught outside the tick ([`Worker::run`]): fault, then serve on.
+//! docs/REALTIME.md "Idle and armed" says why idle needs no ticks.
 
 use super::backend::{Backend, SafeOutput};
 use super::job::{Command, Job, JobPace, Outcome, Sample, WorkerEvent};
@@ -210,6 +213,12 @@ impl Worker {
         loop {
             self.flush();
             self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            // The watchdog found the worker stalled between jobs (it forced the safe
+            // output): a fault like any other, latched until a reset.
+            let stalled = self.shared.watchdog_ms.swap(0, Ordering::AcqRel);
+            if stalled != 0 {
+                self.latch(Fault::Watchdog(stalled));
+            }
             if let Some(job) = self.next.take() {
                 self.run_job(job);
                 continue;
