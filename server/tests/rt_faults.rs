@@ -1,6 +1,7 @@
 //! Faults injected into the worker (RELIABILITY 3–7): backend error, NaN sensor, frozen
-//! sensor, a stalled tick (→ watchdog, in both paces), a panicking tick (→ watchdog, fault,
-//! usable again after a reset), e-stop; faults latch until a reset; the output ends at the
+//! sensor, a stalled tick (→ watchdog, in both paces), repeated short stalls (→ the overrun
+//! limit), a panicking tick (→ watchdog, fault, usable again after a reset), a worker that
+//! stops between jobs (→ watchdog), e-stop; faults latch until a reset; the output ends at the
 //! safe value; a spec beyond the limits is refused before anything moves; property test:
 //! nothing outside the limits is ever written, whatever the reference.
 
@@ -101,6 +102,36 @@ fn stalled_tick_trips_the_watchdog() {
     };
     let m = fails_with(stall, true);
     assert!(m.contains("watchdog"), "{m}");
+}
+
+/// The number in "overrun limit: N missed deadlines in the window".
+fn overruns_in(m: &str) -> u64 {
+    let n = m
+        .strip_prefix("overrun limit: ")
+        .unwrap_or_else(|| panic!("{m}"));
+    n.split(' ').next().unwrap().parse().unwrap()
+}
+
+/// RELIABILITY 6 with the limit the instrument sets (more than 10 % of the deadlines of a
+/// 1 s window, 2000 at 20 kHz; the other tests lift it): hiccups of 5 ms every 500 ticks,
+/// each a tenth of the watchdog's bound, miss 100 deadlines apiece, about 4000 per
+/// 20000-tick window on their own, whatever the machine's load adds. The run fails on the
+/// overrun limit, not on the watchdog and not at its end.
+#[test]
+fn repeated_stalls_trip_the_overrun_limit() {
+    let i = inst();
+    let spec = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":2,"pace":"realtime"}"#;
+    let p = prepare(spec, &i).unwrap();
+    let mut cfg = RtConfig::realtime();
+    assert_eq!(cfg.safety, None, "the instrument's own limit");
+    cfg.inject.stall_every = Some((500, Duration::from_millis(5)));
+    let m = match execute_with(p, &i, cfg) {
+        Err(RunError::Failed(m)) => m,
+        other => panic!("expected a failure, got {:?}", other.map(|r| r.0.state)),
+    };
+    let limit = piezo_lab::rt::safety::SafetyConfig::for_instrument(40.0, 20_000.0).overrun_limit;
+    assert_eq!(limit, 2000);
+    assert!(overruns_in(&m) > limit, "{m}");
 }
 
 #[test]

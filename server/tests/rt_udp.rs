@@ -3,7 +3,8 @@
 //! run within a second with a reason; the target goes safe by itself when the host falls
 //! silent; a target that falls silent (SIGSTOP) faults the run within the default few-ms
 //! host timeout; a panicking tick makes the watchdog put the target's output at the safe
-//! value, and the instrument runs again after a reset.
+//! value, and the instrument runs again after a reset; a target stalled for 150 ms trips
+//! the overrun limit.
 //!
 //! Timeouts: the host's timeout on the target (`udp://…?timeout_ms=N`, default 5 ms) and
 //! the target's on the host (`sim-target --host-timeout-ms`, default 20 ms) are what real
@@ -375,4 +376,50 @@ fn the_timeout_is_part_of_the_plant_uri_and_validated() {
         let e = PlantUri::parse(&format!("udp://127.0.0.1:5555?{bad}")).unwrap_err();
         assert!(e.contains("timeout_ms"), "{bad}: {e}");
     }
+}
+
+/// RELIABILITY 6 on hardware, with the instrument's own overrun limit (more than 2000
+/// missed deadlines in a 1 s window at 20 kHz): the target process is stopped for 150 ms
+/// (3000 of its deadlines) just after the run started, within a long silence timeout; when
+/// it resumes it skips those deadlines, as a real target's clock would, and reports them
+/// missed. The run fails on the overrun limit.
+#[test]
+fn a_target_that_stalls_trips_the_overrun_limit() {
+    let _one = serial();
+    let t = tolerant_target();
+    let hw =
+        Instrument::new(PlantUri::parse(&format!("udp://{}?timeout_ms=1000", t.addr)).unwrap());
+    let cfg = RtConfig::realtime();
+    assert_eq!(cfg.safety, None, "the instrument's own limit");
+    let exec = RtExecutor::start(hw.clone(), cfg).unwrap();
+    let mut rx = exec.events();
+    let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
+    exec.submit("o".into(), prepare(long, &hw).unwrap())
+        .unwrap();
+    loop {
+        match rx.blocking_recv().unwrap() {
+            ExperimentEvent::Started { .. } => break,
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!(exec.status().state, InstrumentState::Running);
+    assert!(
+        rx.try_recv().is_err(),
+        "the run ended before the target was stopped"
+    );
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(t.child.id() as i32, libc::SIGSTOP) }, 0);
+    std::thread::sleep(Duration::from_millis(150));
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(t.child.id() as i32, libc::SIGCONT) }, 0);
+    let r = next_end(&mut rx);
+    assert_eq!(r.state, State::Failed);
+    let e = r.error.unwrap();
+    let n: u64 = e
+        .strip_prefix("overrun limit: ")
+        .and_then(|n| n.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{e}"));
+    assert!(n >= 2900, "150 ms are 3000 deadlines at 20 kHz: {e}");
+    assert!(r.timing.unwrap().overruns >= n);
 }

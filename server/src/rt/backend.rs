@@ -118,6 +118,9 @@ pub struct Injection {
     pub freeze_at: Option<u64>,
     /// The tick sleeps this long at this tick (a stalled worker).
     pub stall_at: Option<(u64, Duration)>,
+    /// (every n ticks, how long): the tick sleeps this long at every n-th tick (repeated
+    /// hiccups, each shorter than the watchdog's bound: missed deadlines).
+    pub stall_every: Option<(u64, Duration)>,
     /// (job number, tick): the worker's tick panics there (a bug in the tick; job numbers
     /// start at 1 per executor).
     pub panic_at: Option<(u64, u64)>,
@@ -231,6 +234,11 @@ impl Backend for SimBackend {
         self.tick += 1;
         if let Some((at, d)) = self.inject.stall_at {
             if k == at {
+                std::thread::sleep(d);
+            }
+        }
+        if let Some((every, d)) = self.inject.stall_every {
+            if k > 0 && k % every == 0 {
                 std::thread::sleep(d);
             }
         }

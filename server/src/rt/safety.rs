@@ -10,7 +10,8 @@
 //!   spanned at least `frozen_min_du_v` over them;
 //! - following error (closed loop): |yr − y| > `following_error_um` for `following_ticks`
 //!   consecutive ticks;
-//! - overruns: more than `overrun_limit` missed deadlines within `overrun_window_ticks`.
+//! - overruns: more than `overrun_limit` missed deadlines within `overrun_window_ticks`
+//!   (the pacer's, and on self-paced hardware the target's: see the worker).
 //!
 //! Thread and timing contract: [`Monitor::check`] runs in the tick; it never allocates.
 

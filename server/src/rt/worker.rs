@@ -14,7 +14,7 @@
 //! A panic is caught outside the tick ([`Worker::run`]): fault, then serve on.
 //! docs/REALTIME.md "Idle and armed" says why idle needs no ticks.
 
-use super::backend::{Backend, SafeOutput};
+use super::backend::{Backend, BackendCounters, SafeOutput};
 use super::job::{Command, Job, JobPace, Outcome, Sample, WorkerEvent};
 use super::pacer::{now_ns, Pacer, Policy, Wake};
 use super::safety::{Fault, Monitor};
@@ -407,7 +407,10 @@ impl Worker {
         let mut pacer = Pacer::new(self.pacing.policy, job.arm.rate_hz, self.pacing.spin);
         let mut mon = Monitor::new(job.safety);
         let before = self.backend.counters();
-        let mut stats = Stats::default();
+        let mut stats = Stats {
+            seen: before,
+            ..Stats::default()
+        };
         let t0 = now_ns();
         let mut k = 0;
         let mut outcome = Outcome::Done;
@@ -446,16 +449,17 @@ impl Worker {
     ) -> Result<(), Outcome> {
         let fail = |f: Fault| Outcome::Failed(f);
         self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
-        if wake.missed > 0 {
-            self.shared
-                .overruns
-                .fetch_add(wake.missed, Ordering::Relaxed);
-        }
         let stalled = self.shared.watchdog_ms.load(Ordering::Acquire);
         if stalled != 0 {
             return Err(fail(Fault::Watchdog(stalled)));
         }
         let y = self.backend.read().map_err(|e| fail(Fault::Backend(e)))?;
+        // Missed deadlines: the pacer's, and on self-paced hardware the target's (counted
+        // by the backend as this read saw them).
+        let missed = wake.missed + hardware_missed(&mut stats.seen, self.backend.counters());
+        if missed > 0 {
+            self.shared.overruns.fetch_add(missed, Ordering::Relaxed);
+        }
         mon.check_sensor(y, job.closed_loop).map_err(fail)?;
         if job.panic_at == Some(k) {
             injected_panic(job.seq, k);
@@ -477,7 +481,7 @@ impl Worker {
         self.tick += 1;
         self.shared.ticks.store(self.tick, Ordering::Relaxed);
         self.push_sample(job.pace, sample, stats);
-        mon.check_tick(k, job.closed_loop.then_some(r), y, u, wake.missed)
+        mon.check_tick(k, job.closed_loop.then_some(r), y, u, missed)
             .map_err(fail)?;
         self.shared.job_done.store(k + 1, Ordering::Relaxed);
         if let Ok(cmd) = self.io.commands.pop() {
@@ -560,6 +564,18 @@ fn injected_panic(job: u64, k: u64) -> ! {
     panic!("injected panic (Injection::panic_at) at tick {k} of job {job}")
 }
 
+/// The deadlines a self-paced backend's hardware missed since `seen` (which becomes `now`):
+/// the commands the target reports it did not apply at their tick (`late`), or, for a
+/// target that does not report them, the measurements that never arrived (`lost`); the
+/// larger of the two (a deadline the target itself skipped counts in both).
+#[inline]
+fn hardware_missed(seen: &mut BackendCounters, now: BackendCounters) -> u64 {
+    let late = now.late.saturating_sub(seen.late);
+    let lost = now.lost.saturating_sub(seen.lost);
+    *seen = now;
+    late.max(lost)
+}
+
 /// Counters of one job.
 #[derive(Debug, Clone, Copy, Default)]
 struct Stats {
@@ -568,6 +584,8 @@ struct Stats {
     lost: u64,
     late: u64,
     wall_ns: u64,
+    /// The backend's counters as the last tick saw them.
+    seen: BackendCounters,
 }
 
 /// The other ends of a worker's rings.
