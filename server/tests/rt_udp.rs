@@ -241,6 +241,14 @@ fn the_target_goes_safe_when_the_host_falls_silent() {
     }
 }
 
+/// The first event is the run's start.
+fn await_started(rx: &mut tokio::sync::broadcast::Receiver<ExperimentEvent>) {
+    match rx.blocking_recv().unwrap() {
+        ExperimentEvent::Started { .. } => {}
+        other => panic!("{other:?}"),
+    }
+}
+
 fn next_end(rx: &mut tokio::sync::broadcast::Receiver<ExperimentEvent>) -> Box<ExperimentResult> {
     loop {
         match rx.blocking_recv().unwrap() {
@@ -327,12 +335,7 @@ fn a_silent_target_faults_the_run_within_the_default_timeout() {
     let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
     exec.submit("s".into(), prepare(long, &hw).unwrap())
         .unwrap();
-    loop {
-        match rx.blocking_recv().unwrap() {
-            ExperimentEvent::Started { .. } => break,
-            other => panic!("{other:?}"),
-        }
-    }
+    await_started(&mut rx);
     assert_eq!(
         exec.status().state,
         InstrumentState::Running,
@@ -396,12 +399,7 @@ fn a_target_that_stalls_trips_the_overrun_limit() {
     let long = r#"{"kind":"step","loop":"closed","amplitude":20,"duration_s":30}"#;
     exec.submit("o".into(), prepare(long, &hw).unwrap())
         .unwrap();
-    loop {
-        match rx.blocking_recv().unwrap() {
-            ExperimentEvent::Started { .. } => break,
-            other => panic!("{other:?}"),
-        }
-    }
+    await_started(&mut rx);
     assert_eq!(exec.status().state, InstrumentState::Running);
     assert!(
         rx.try_recv().is_err(),

@@ -238,7 +238,7 @@ impl Backend for SimBackend {
             }
         }
         if let Some((every, d)) = self.inject.stall_every {
-            if k > 0 && k % every == 0 {
+            if k > 0 && k.checked_rem(every) == Some(0) {
                 std::thread::sleep(d);
             }
         }
