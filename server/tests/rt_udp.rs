@@ -118,7 +118,10 @@ fn target_with(extra: &[&str]) -> Target {
 fn tolerant() -> RtConfig {
     let mut cfg = RtConfig::realtime();
     let mut s = piezo_lab::rt::safety::SafetyConfig::for_instrument(40.0, 20_000.0);
-    s.overrun_limit = u64::MAX; // lost/late packets are counted, not judged, here
+    // The overrun limit counts the target's missed deadlines; a target process starved on
+    // the loaded VM can miss more than its 10 %. Lifted here; the limit's own test is
+    // a_target_that_stalls_trips_the_overrun_limit.
+    s.overrun_limit = u64::MAX;
     cfg.safety = Some(s);
     cfg
 }

@@ -5,7 +5,8 @@
 //!
 //! Thread and timing contract: `read`/`write` are called by the worker once per tick; they
 //! use stack buffers and the socket only (no allocation, no lock); the read timeout is set
-//! once, at `arm`.
+//! once, at the end of `arm` (the handshakes bound each of their receives by the time they
+//! have left: arming takes at most 5 × 100 ms, disarming 50 ms, whatever `timeout_ms`).
 
 use super::protocol::{Packet, DEFAULT_TARGET_TIMEOUT_MS, MAX_LEN, TARGET_TIMEOUT_MS_RANGE};
 use crate::rt::backend::{ArmConfig, Backend, BackendCounters, BackendFault, SafeOutput};
@@ -153,7 +154,9 @@ impl UdpBackend {
             .map_err(|e| self.io(&e))
     }
 
-    /// Wait up to `within` for a packet matching `want`, discarding others.
+    /// Wait up to `within` for a packet matching `want`, discarding others. Each receive is
+    /// bounded by the time left (not by the tick's read timeout, which may be longer), and
+    /// leaves the socket's read timeout changed: `arm` sets the tick's again.
     fn await_packet(
         &self,
         within: Duration,
@@ -161,7 +164,13 @@ impl UdpBackend {
     ) -> Result<(), BackendFault> {
         let end = Instant::now() + within;
         let mut buf = [0u8; MAX_LEN];
-        while Instant::now() < end {
+        while let Some(left) = end
+            .checked_duration_since(Instant::now())
+            .filter(|d| !d.is_zero())
+        {
+            self.sock
+                .set_read_timeout(Some(left))
+                .map_err(|e| self.io(&e))?;
             match self.sock.recv(&mut buf) {
                 Ok(n) => {
                     if Packet::decode(&buf[..n]).is_some_and(|p| want(&p)) {
@@ -184,9 +193,6 @@ impl Backend for UdpBackend {
     /// The arming handshake: `Arm` (repeated every 100 ms, 5 tries) until `Armed` echoes it.
     fn arm(&mut self, cfg: &ArmConfig) -> Result<(), BackendFault> {
         self.fault = None;
-        self.sock
-            .set_read_timeout(Some(self.read_timeout()))
-            .map_err(|e| self.io(&e))?;
         let mut last = Err(BackendFault::Timeout(500));
         for _ in 0..5 {
             self.handshake = self.handshake.wrapping_add(1);
@@ -203,6 +209,9 @@ impl Backend for UdpBackend {
             }
         }
         last?;
+        self.sock
+            .set_read_timeout(Some(self.read_timeout()))
+            .map_err(|e| self.io(&e))?;
         self.armed = true;
         self.next_k = 0;
         self.lost = 0;
