@@ -10,7 +10,8 @@
 //!   spanned at least `frozen_min_du_v` over them;
 //! - following error (closed loop): |yr − y| > `following_error_um` for `following_ticks`
 //!   consecutive ticks;
-//! - overruns: more than `overrun_limit` missed deadlines within `overrun_window_ticks`.
+//! - overruns: more than `overrun_limit` missed deadlines within `overrun_window_ticks`
+//!   (the pacer's, and on self-paced hardware the target's: see the worker).
 //!
 //! Thread and timing contract: [`Monitor::check`] runs in the tick; it never allocates.
 
@@ -37,6 +38,14 @@ pub enum Fault {
     Overruns(u64),
     /// The watchdog found the worker stalled (ms).
     Watchdog(u32),
+    /// The worker panicked; did the watchdog force the safe output (else the worker
+    /// disarmed the backend by itself)?
+    Panicked {
+        /// The watchdog forced the safe output.
+        watchdog: bool,
+    },
+    /// The worker thread ended (the collector found it gone).
+    WorkerDied,
 }
 
 impl std::fmt::Display for Fault {
@@ -56,6 +65,15 @@ impl std::fmt::Display for Fault {
             }
             Self::Overruns(n) => write!(f, "overrun limit: {n} missed deadlines in the window"),
             Self::Watchdog(ms) => write!(f, "watchdog: the worker stalled for more than {ms} ms"),
+            Self::Panicked { watchdog: true } => write!(
+                f,
+                "the realtime worker panicked; the watchdog forced the safe output"
+            ),
+            Self::Panicked { watchdog: false } => write!(
+                f,
+                "the realtime worker panicked; the watchdog did not answer, the worker disarmed the backend"
+            ),
+            Self::WorkerDied => write!(f, "the realtime worker thread died"),
         }
     }
 }
