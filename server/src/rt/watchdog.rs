@@ -36,16 +36,23 @@ pub const WATCHDOG_TIMEOUT_NO_DEADLINE: Duration = Duration::from_secs(1);
 pub const WATCHDOG_POLL: Duration = Duration::from_millis(5);
 
 /// Start the watchdog thread; it ends when `shared` is the last reference left.
+///
+/// The panic count it compares against is taken here, before the thread exists, and the
+/// thread's handle (for the panic hook's wake-up) is registered before this returns: a
+/// worker that panics right after (a fast job panics within microseconds) is never missed,
+/// however late the new thread first runs.
 pub fn spawn(shared: Arc<WorkerShared>) -> std::io::Result<std::thread::JoinHandle<()>> {
-    std::thread::Builder::new()
+    let panics = shared.panics.load(Ordering::Acquire);
+    let mine = shared.clone();
+    let handle = std::thread::Builder::new()
         .name("rt-watchdog".into())
-        .spawn(move || watch(&shared))
+        .spawn(move || watch(&mine, panics))?;
+    let _ = shared.watchdog_thread.set(handle.thread().clone());
+    Ok(handle)
 }
 
-fn watch(shared: &Arc<WorkerShared>) {
-    let _ = shared.watchdog_thread.set(std::thread::current());
+fn watch(shared: &Arc<WorkerShared>, mut panics: u64) {
     let mut last = shared.heartbeat.load(Ordering::Relaxed);
-    let mut panics = shared.panics.load(Ordering::Acquire);
     let mut since = Instant::now();
     let mut tripped = false;
     while Arc::strong_count(shared) > 1 {

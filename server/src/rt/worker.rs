@@ -82,6 +82,14 @@ pub struct WorkerShared {
 }
 
 impl WorkerShared {
+    /// Advance the heartbeat. Only the worker thread writes it, so a plain load and store
+    /// do: no locked read-modify-write (which would be a full memory barrier) in the tick.
+    #[inline]
+    pub fn beat(&self) {
+        let b = self.heartbeat.load(Ordering::Relaxed);
+        self.heartbeat.store(b.wrapping_add(1), Ordering::Relaxed);
+    }
+
     /// Count a panic of the worker and wake the watchdog, once per panic: called by the
     /// panic hook on the worker's thread as the panic starts (before the default hook
     /// prints, which with a backtrace can take a long time), and by the recovery if
@@ -212,7 +220,7 @@ impl Worker {
     fn serve(&mut self) {
         loop {
             self.flush();
-            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            self.shared.beat();
             // The watchdog found the worker stalled between jobs (it forced the safe
             // output): a fault like any other, latched until a reset.
             let stalled = self.shared.watchdog_ms.swap(0, Ordering::AcqRel);
@@ -260,7 +268,7 @@ impl Worker {
             && t.elapsed() < PANIC_HANDOVER
         {
             // Not a stall: the watchdog's panic rule, not its stall rule, is what acts.
-            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            self.shared.beat();
             std::thread::sleep(WATCHDOG_POLL / 5);
         }
         let watchdog = self.shared.watchdog_trips.load(Ordering::Acquire) != trips;
@@ -337,7 +345,7 @@ impl Worker {
                 return;
             }
             job = back;
-            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            self.shared.beat();
             std::thread::sleep(IDLE_POLL);
         }
     }
@@ -448,7 +456,7 @@ impl Worker {
         stats: &mut Stats,
     ) -> Result<(), Outcome> {
         let fail = |f: Fault| Outcome::Failed(f);
-        self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+        self.shared.beat();
         let stalled = self.shared.watchdog_ms.load(Ordering::Acquire);
         if stalled != 0 {
             return Err(fail(Fault::Watchdog(stalled)));
@@ -508,7 +516,7 @@ impl Worker {
                     // Fast pace: no deadline to miss, and a recording never loses samples.
                     JobPace::Fast if !self.io.samples.is_abandoned() => {
                         s = back;
-                        self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+                        self.shared.beat();
                         std::thread::yield_now();
                     }
                     _ => {
@@ -532,7 +540,7 @@ impl Worker {
             if paced {
                 pacer.wait();
             }
-            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            self.shared.beat();
             if self.backend.read().is_err() {
                 return;
             }
