@@ -12,7 +12,6 @@ const fmt = (v, d = 4) => (typeof v === 'number' ? (Math.abs(v) >= 1e4 || (Math.
 let kind = 'step';
 let selected = null;
 let view = 'time';
-let seen = {};          // id -> first time seen running (ms), for the time left
 const defaults = { step: { amplitude: 23, duration_s: 0.1 }, sine: { amplitude: 5, offset: 10 }, bode: { amplitude: 1, offset: 10 }, creep: { amplitude: 10, duration_s: 10 } };
 
 // ---------- instrument state ----------
@@ -109,11 +108,11 @@ $('#spec').onsubmit = async (e) => {
 };
 
 // ---------- queue and results ----------
+// The server's estimate (time_left_s: realtime, the plant time still to run; fast pace,
+// extrapolated from the elapsed time; null until it can tell).
 function timeLeft(job) {
-  const p = job.progress || 0;
-  if (!seen[job.id]) seen[job.id] = Date.now();
-  const el = (Date.now() - seen[job.id]) / 1000;
-  if (p > 0.02 && p < 1) return `${Math.max(0, el * (1 - p) / p).toFixed(1)} s left`;
+  const t = job.time_left_s;
+  if (typeof t === 'number') return `${t.toFixed(1)} s left`;
   return job.spec.pace === 'realtime' ? `≈ ${fmt(job.plant_time_s, 3)} s` : 'fast pace';
 }
 

@@ -95,6 +95,10 @@ enum Command {
         /// Another name this server answers to in the Host header (repeatable).
         #[arg(long = "allow-host")]
         allow_hosts: Vec<String>,
+        /// Missed deadlines within one second of loop time that stop a realtime run with a
+        /// fault (RELIABILITY.md 6); default: a tenth of the rate (2000 at 20 kHz).
+        #[arg(long)]
+        overrun_limit: Option<u64>,
     },
 }
 
@@ -171,7 +175,7 @@ fn run(spec_path: &str, out: Option<PathBuf>, plant: &str) -> Result<(), RunErro
     Ok(())
 }
 
-fn serve(config: ServeConfig, plant: &str) -> anyhow::Result<()> {
+fn serve(config: ServeConfig, plant: &str, overrun_limit: Option<u64>) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
@@ -183,9 +187,17 @@ fn serve(config: ServeConfig, plant: &str) -> anyhow::Result<()> {
     let plant = PlantUri::parse(plant).map_err(|e| anyhow::anyhow!("--plant: {e}"))?;
     let inst = Instrument::new(plant);
     let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
-    let exec: Arc<dyn Executor> =
-        piezo_lab::rt::RtExecutor::start(inst.clone(), piezo_lab::rt::RtConfig::realtime())
-            .map_err(|e| anyhow::anyhow!("starting the realtime worker: {e}"))?;
+    let mut rt_config = piezo_lab::rt::RtConfig::realtime();
+    if let Some(limit) = overrun_limit {
+        let mut safety = piezo_lab::rt::safety::SafetyConfig::for_instrument(
+            inst.displacement_limit_um,
+            inst.sample_rate_hz,
+        );
+        safety.overrun_limit = limit;
+        rt_config.safety = Some(safety);
+    }
+    let exec: Arc<dyn Executor> = piezo_lab::rt::RtExecutor::start(inst.clone(), rt_config)
+        .map_err(|e| anyhow::anyhow!("starting the realtime worker: {e}"))?;
     rt.block_on(async { piezo_lab::web::serve::serve(config, inst, exec).await })?;
     Ok(())
 }
@@ -199,6 +211,7 @@ fn main() -> ExitCode {
             data_dir,
             token,
             allow_hosts,
+            overrun_limit,
         } => {
             let config = ServeConfig {
                 bind,
@@ -206,7 +219,7 @@ fn main() -> ExitCode {
                 token,
                 allow_hosts,
             };
-            match serve(config, &plant) {
+            match serve(config, &plant, overrun_limit) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("piezo-lab: {e:#}");

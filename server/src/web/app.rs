@@ -30,6 +30,8 @@ pub struct AppState {
     pub auth: Arc<auth::Auth>,
     /// The telemetry hub.
     pub hub: telemetry::Hub,
+    /// Progress and time left of the running experiment.
+    pub progress: Arc<super::progress::Tracker>,
 }
 
 impl AppState {

@@ -33,7 +33,7 @@ pub fn state_name(s: &InstrumentState) -> (&'static str, Option<String>) {
 #[utoipa::path(get, path = "/api/health", tag = "instrument",
     responses((status = 200, description = "the instrument", body = Health)))]
 async fn health(State(st): State<AppState>) -> Json<Health> {
-    let s = st.exec.status();
+    let (s, _) = st.progress.status(&*st.exec);
     let (state, fault) = state_name(&s.state);
     Json(Health {
         status: "ok".into(),

@@ -93,13 +93,42 @@ async fn create(
     Ok((StatusCode::ACCEPTED, Json(q)))
 }
 
-/// Overlay the live state and progress of the running experiment.
-fn live(st: &AppState, mut doc: Value) -> Value {
-    let status = st.exec.status();
-    if status.running.as_deref() == doc["id"].as_str() && doc["state"] != "done" {
-        doc["state"] = json!("running");
-        doc["progress"] = json!(status.progress);
+/// What the overlay of the running state needs, read once per request.
+struct Now {
+    lives: super::progress::Lives,
+    hardware: bool,
+}
+
+fn now(st: &AppState) -> Now {
+    let (_, lives) = st.progress.status(&*st.exec);
+    Now {
+        lives,
+        hardware: st.inst.is_hardware(),
     }
+}
+
+/// Overlay the live state, progress and time left (`time_left_s`, an extension of API.md:
+/// wall time still needed, s) on a stored result. An experiment is `running` from the
+/// worker's start of it until its result is stored; its progress never goes back; time left
+/// is null while queued (the wait is unknown), an estimate while running (the plant time
+/// still to run in realtime pace; extrapolated from the elapsed time in fast pace) and 0
+/// once ended.
+fn live(now: &Now, mut doc: Value) -> Value {
+    let id = doc["id"].as_str().unwrap_or_default();
+    let stored = doc["state"].as_str().unwrap_or_default();
+    let unfinished = stored == "queued" || stored == "running";
+    let time_left = match (unfinished, now.lives.get(id)) {
+        (true, Some(l)) => {
+            let realtime = now.hardware || doc["spec"]["pace"] == "realtime";
+            let plant_time_s = doc["plant_time_s"].as_f64().unwrap_or(0.0);
+            doc["state"] = json!("running");
+            doc["progress"] = json!(l.progress);
+            l.time_left_s(plant_time_s, realtime)
+        }
+        (true, None) => None,
+        (false, _) => Some(0.0),
+    };
+    doc["time_left_s"] = json!(time_left);
     doc
 }
 
@@ -108,6 +137,7 @@ fn live(st: &AppState, mut doc: Value) -> Value {
     responses((status = 200, description = "results, newest first", body = Vec<ResultDoc>)))]
 async fn list(AxState(st): AxState<AppState>) -> Result<Json<Vec<Value>>, AppError> {
     let all = st.db(|s| s.list()).await?;
+    let now = now(&st);
     let out = all
         .into_iter()
         .map(|mut d| {
@@ -115,7 +145,7 @@ async fn list(AxState(st): AxState<AppState>) -> Result<Json<Vec<Value>>, AppErr
                 o.remove("models");
                 o.remove("frequency_response");
             }
-            live(&st, d)
+            live(&now, d)
         })
         .collect();
     Ok(Json(out))
@@ -138,7 +168,7 @@ async fn get_one(
     Path(id): Path<String>,
 ) -> Result<Json<Value>, AppError> {
     let doc = find(&st, &id).await?;
-    Ok(Json(live(&st, doc)))
+    Ok(Json(live(&now(&st), doc)))
 }
 
 async fn recording_file(st: &AppState, id: &str) -> Result<std::path::PathBuf, AppError> {

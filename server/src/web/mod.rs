@@ -8,6 +8,7 @@ pub mod control;
 pub mod error;
 pub mod experiments;
 pub mod openapi;
+pub mod progress;
 pub mod recorder;
 pub mod reports;
 pub mod serve;

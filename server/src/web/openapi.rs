@@ -91,6 +91,9 @@ pub struct ResultDoc {
     pub samples: u64,
     pub plant_time_s: f64,
     pub wall_time_s: f64,
+    /// Wall time the experiment still needs (s): null while queued, an estimate while
+    /// running (realtime: the plant time still to run), 0 once ended. Extension of API.md.
+    pub time_left_s: Option<f64>,
     #[schema(value_type = Object)]
     pub models: serde_json::Value,
 }

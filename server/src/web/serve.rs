@@ -92,8 +92,10 @@ pub async fn serve(
             SocketAddr::V4(a) => a.ip().to_string(),
         });
     }
+    let progress = super::progress::Tracker::start(&exec);
     let state = AppState {
-        hub: Hub::start(exec.clone()),
+        hub: Hub::start(exec.clone(), progress.clone()),
+        progress,
         exec,
         store,
         inst: Arc::new(inst),

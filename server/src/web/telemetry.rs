@@ -9,6 +9,7 @@ use super::app::AppState;
 use super::auth::query_param;
 use super::control::state_name;
 use super::error::AppError;
+use super::progress::Tracker;
 use crate::exec::{Executor, SampleBlock, Status};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
@@ -59,9 +60,9 @@ struct Subscribe {
 
 impl Hub {
     /// Start the hub task on the current runtime.
-    pub fn start(exec: Arc<dyn Executor>) -> Self {
+    pub fn start(exec: Arc<dyn Executor>, progress: Arc<Tracker>) -> Self {
         let (tx, rx) = mpsc::channel(64);
-        tokio::spawn(run_hub(exec, rx));
+        tokio::spawn(run_hub(exec, progress, rx));
         Self { tx }
     }
 
@@ -195,6 +196,11 @@ impl Group {
 
 struct HubState {
     exec: Arc<dyn Executor>,
+    progress: Arc<Tracker>,
+    /// The experiment and progress last reported: statuses come from two sources (the
+    /// block's, taken when the collector published it, and the executor's now), so an
+    /// older one can arrive after a newer one; progress is never reported going back.
+    last_progress: Option<(String, f64)>,
     groups: HashMap<(u64, usize), Group>,
     history: VecDeque<(f64, [f64; 3])>,
     fs: f64,
@@ -211,7 +217,9 @@ impl HubState {
         }
         self.last_seq = Some(b.seq);
         self.fs = b.rate_hz;
-        let status = status_json(&b.status, self.lost_blocks);
+        let mut st = b.status.clone();
+        self.monotonic(&mut st);
+        let status = status_json(&st, self.lost_blocks);
         let n = b.y_um.len().min(b.u_v.len()).min(b.yr_um.len());
         for k in 0..n {
             let t = (b.first_tick + k as u64) as f64 / b.rate_hz;
@@ -226,6 +234,25 @@ impl HubState {
         }
     }
 
+    /// Hold the running experiment's progress at the highest value already reported.
+    fn monotonic(&mut self, s: &mut Status) {
+        match (&s.running, &mut self.last_progress) {
+            (Some(id), Some((last_id, p))) if id == last_id => {
+                s.progress = s.progress.max(*p);
+                *p = s.progress;
+            }
+            (Some(id), _) => self.last_progress = Some((id.clone(), s.progress)),
+            (None, _) => {}
+        }
+    }
+
+    /// The executor's status now, its progress checked by the tracker.
+    fn status_now(&mut self) -> Status {
+        let (mut s, _) = self.progress.status(&*self.exec);
+        self.monotonic(&mut s);
+        s
+    }
+
     fn lost(&mut self, blocks: u64, block_len: u64) {
         self.lost_blocks += blocks;
         for g in self.groups.values_mut() {
@@ -233,7 +260,9 @@ impl HubState {
         }
     }
 
-    fn snapshot(&self, g: &Group) -> Utf8Bytes {
+    fn snapshot(&mut self, key: (u64, usize)) -> Utf8Bytes {
+        let status = self.status_now();
+        let g = &self.groups[&key];
         let bucket = self.history.len().div_ceil(HISTORY_POINTS).max(1);
         let mut h = Buckets::default();
         for (i, (t, s)) in self.history.iter().enumerate() {
@@ -247,7 +276,7 @@ impl HubState {
             "type": "snapshot", "protocol": SUBPROTOCOL, "seq": g.seq, "rate_hz": self.fs,
             "frame_rate_hz": g.rate_hz, "points": g.points, "bucket_samples": g.bucket,
             "history_bucket_samples": bucket, "history": h.json(),
-            "status": status_json(&self.exec.status(), self.lost_blocks),
+            "status": status_json(&status, self.lost_blocks),
         })
         .to_string()
         .into()
@@ -261,24 +290,31 @@ impl HubState {
             .entry(key)
             .or_insert_with(|| Group::new(fs, req.rate_hz, req.points));
         let rx = g.tx.subscribe();
-        let snap = self.snapshot(&self.groups[&key]);
+        let snap = self.snapshot(key);
         let _ = req.reply.send((rx, snap));
     }
 
     fn tick(&mut self) {
         self.groups.retain(|_, g| g.tx.receiver_count() > 0);
-        let status = status_json(&self.exec.status(), self.lost_blocks);
+        let status = self.status_now();
+        let status = status_json(&status, self.lost_blocks);
         for g in self.groups.values() {
             g.status(&status);
         }
     }
 }
 
-async fn run_hub(exec: Arc<dyn Executor>, mut subs: mpsc::Receiver<Subscribe>) {
+async fn run_hub(
+    exec: Arc<dyn Executor>,
+    progress: Arc<Tracker>,
+    mut subs: mpsc::Receiver<Subscribe>,
+) {
     let mut samples = exec.samples();
     let fs = exec.status().rate_hz;
     let mut hub = HubState {
         exec,
+        progress,
+        last_progress: None,
         groups: HashMap::new(),
         history: VecDeque::with_capacity(HISTORY_SAMPLES),
         fs,
