@@ -256,11 +256,8 @@ function modelView(el, r) {
 let scope;
 let lostTotal = 0;
 function onMessage(m) {
-  if (m.type === 'snapshot') {
-    scope.clear();
-    scope.add(m.history, m.history_bucket_samples / m.rate_hz);
-  } else if (m.type === 'frame') {
-    scope.add(m, m.bucket_samples / m.rate_hz);
+  scope.message(m);
+  if (m.type === 'frame') {
     $('#seq').textContent = `seq ${m.seq}`;
   } else if (m.type === 'lost') {
     lostTotal += m.frames;
@@ -270,7 +267,7 @@ function onMessage(m) {
   if (s) showState(s.state, s.fault);
 }
 
-$('#pause').onclick = () => { scope.paused = !scope.paused; $('#pause').textContent = scope.paused ? 'Resume' : 'Pause'; $('#pause').classList.toggle('on', scope.paused); };
+$('#pause').onclick = () => { scope.pause(!scope.paused); $('#pause').textContent = scope.paused ? 'Resume' : 'Pause'; $('#pause').classList.toggle('on', scope.paused); };
 $('#autoscale').onclick = () => { scope.auto = true; scope.plot.setData(scope.plot.data, true); };
 
 // ---------- login ----------
