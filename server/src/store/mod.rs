@@ -3,6 +3,12 @@
 //!
 //! Layout: `DIR/piezo-lab.sqlite` and `DIR/recordings/ID.bin`. At open, every experiment
 //! left `queued` or `running` by a process that died is marked `failed` (RELIABILITY.md 8, 20).
+//!
+//! When the data directory cannot be written (disk full, a file size limit, an I/O error),
+//! a result that cannot be stored is kept in memory, marked failed with the reason, and
+//! served from there ([`Store::keep_unstored`]): the API never goes on reporting `running`
+//! (or anything else) for what did not happen (RELIABILITY.md 21). A restart marks it
+//! failed in the database, like any experiment left unfinished.
 
 pub mod files;
 
@@ -25,6 +31,31 @@ pub enum StoreError {
     Json(#[from] serde_json::Error),
 }
 
+impl StoreError {
+    /// The data directory cannot take more data (disk or database full, a file size limit)
+    /// or cannot be written at all (an I/O error): a condition of the machine, not a bug.
+    pub fn is_unwritable(&self) -> bool {
+        use rusqlite::ErrorCode as C;
+        match self {
+            Self::Db(rusqlite::Error::SqliteFailure(e, _)) => matches!(
+                e.code,
+                C::DiskFull | C::SystemIoFailure | C::ReadOnly | C::CannotOpen
+            ),
+            Self::Io(e) => io_unwritable(e),
+            _ => false,
+        }
+    }
+}
+
+/// Disk full, file too large (RLIMIT_FSIZE), read-only file system, quota, or an I/O error.
+pub fn io_unwritable(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind as K;
+    matches!(
+        e.kind(),
+        K::StorageFull | K::FileTooLarge | K::ReadOnlyFilesystem | K::QuotaExceeded
+    ) || e.raw_os_error() == Some(libc::EIO)
+}
+
 /// The reason written into experiments found unfinished at start.
 pub const INTERRUPTED: &str = "interrupted: the server stopped";
 
@@ -32,6 +63,8 @@ pub const INTERRUPTED: &str = "interrupted: the server stopped";
 pub struct Store {
     db: Mutex<Connection>,
     dir: PathBuf,
+    /// Results that could not be written (by id), served instead of the stored ones.
+    unstored: Mutex<std::collections::HashMap<String, Value>>,
 }
 
 const SCHEMA: &str = "
@@ -68,6 +101,7 @@ impl Store {
         let store = Self {
             db: Mutex::new(db),
             dir: dir.to_path_buf(),
+            unstored: Mutex::new(std::collections::HashMap::new()),
         };
         let n = store.fail_unfinished(INTERRUPTED)?;
         Ok((store, n))
@@ -76,6 +110,16 @@ impl Store {
     fn db(&self) -> std::sync::MutexGuard<'_, Connection> {
         // A panic while holding the lock leaves SQLite consistent (transactions roll back).
         self.db.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn unstored(&self) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, Value>> {
+        self.unstored.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Serve `result` for `id` from memory: it could not be written (the caller has marked
+    /// it failed with the reason). A later successful [`Store::update`] of `id` replaces it.
+    pub fn keep_unstored(&self, id: &str, result: Value) {
+        self.unstored().insert(id.to_string(), result);
     }
 
     /// Where the paper reports live (one folder per report id).
@@ -138,6 +182,8 @@ impl Store {
             )?;
         }
         tx.commit()?;
+        drop(db);
+        self.unstored().remove(id);
         Ok(())
     }
 
@@ -150,6 +196,9 @@ impl Store {
         state: &str,
         error: Option<&str>,
     ) -> Result<bool, StoreError> {
+        if self.unstored().contains_key(id) {
+            return Ok(false); // ended, and kept in memory
+        }
         let Some(mut r) = self.get(id)? else {
             return Ok(false);
         };
@@ -181,6 +230,9 @@ impl Store {
 
     /// The stored result of `id`.
     pub fn get(&self, id: &str) -> Result<Option<Value>, StoreError> {
+        if let Some(r) = self.unstored().get(id) {
+            return Ok(Some(r.clone()));
+        }
         let text: Option<String> = self
             .db()
             .query_row(
@@ -211,8 +263,13 @@ impl Store {
         let mut st = db.prepare("SELECT result FROM experiments ORDER BY seq DESC")?;
         let rows = st.query_map([], |r| r.get::<_, String>(0))?;
         let mut out = Vec::new();
+        let unstored = self.unstored();
         for t in rows {
-            out.push(serde_json::from_str(&t?)?);
+            let doc: Value = serde_json::from_str(&t?)?;
+            match doc["id"].as_str().and_then(|id| unstored.get(id)) {
+                Some(kept) => out.push(kept.clone()),
+                None => out.push(doc),
+            }
         }
         Ok(out)
     }
@@ -239,6 +296,38 @@ mod tests {
         let d = std::env::temp_dir().join(format!("pz-store-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         d
+    }
+
+    /// SQLite's `max_page_count` makes the database full (SQLITE_FULL, what a full disk
+    /// gives), here and now, whoever runs the test.
+    #[test]
+    fn a_result_that_cannot_be_stored_is_served_failed_from_memory() {
+        let dir = temp_dir("full");
+        let (s, _) = Store::open(&dir).unwrap();
+        s.insert("a", &json!({"id": "a", "state": "queued"}))
+            .unwrap();
+        s.transition("a", &["queued"], "running", None).unwrap();
+        let pages: i64 = s
+            .db()
+            .query_row("PRAGMA page_count", [], |r| r.get(0))
+            .unwrap();
+        s.db().pragma_update(None, "max_page_count", pages).unwrap();
+        let big = "x".repeat(64 * 1024);
+        let done = json!({"id": "a", "state": "done", "models": {"big": big}});
+        let e = s.update("a", &done, None).unwrap_err();
+        assert!(e.is_unwritable(), "{e}");
+        let failed = json!({"id": "a", "state": "failed", "error": format!("storing the result failed: {e}")});
+        s.keep_unstored("a", failed);
+        assert_eq!(s.get("a").unwrap().unwrap()["state"], "failed");
+        assert_eq!(s.list().unwrap()[0]["state"], "failed");
+        assert!(!s.transition("a", &["running"], "cancelled", None).unwrap());
+        drop(s);
+        // After a restart the database says failed too (it was left running).
+        let (s, n) = Store::open(&dir).unwrap();
+        assert_eq!(n, 1);
+        assert_eq!(s.get("a").unwrap().unwrap()["state"], "failed");
+        assert!(s.integrity_ok().unwrap());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -25,6 +25,8 @@ pub enum AppError {
     UnsupportedMedia,
     /// 429: the queue is full.
     QueueFull(String),
+    /// 507: the data directory cannot be written (disk full, I/O error); nothing was done.
+    Unwritable(String),
     /// 500: something failed inside; the cause is logged, the client gets `context`.
     Internal {
         context: &'static str,
@@ -60,6 +62,7 @@ impl AppError {
             Self::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMedia => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::QueueFull(_) => StatusCode::TOO_MANY_REQUESTS,
+            Self::Unwritable(_) => StatusCode::INSUFFICIENT_STORAGE,
             Self::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -83,6 +86,10 @@ impl IntoResponse for AppError {
             }),
             Self::Forbidden(m) | Self::NotFound(m) | Self::Conflict(m) => json!({ "error": m }),
             Self::QueueFull(m) => json!({ "error": m }),
+            Self::Unwritable(cause) => {
+                tracing::error!(%cause, "the data directory cannot be written");
+                json!({ "error": format!("storage: the data directory cannot be written ({cause})") })
+            }
             Self::TooLarge(limit) => json!({
                 "error": format!("body: larger than the limit of {limit} bytes")
             }),
@@ -100,6 +107,10 @@ impl IntoResponse for AppError {
 
 impl From<crate::store::StoreError> for AppError {
     fn from(e: crate::store::StoreError) -> Self {
-        Self::internal("storage", e)
+        if e.is_unwritable() {
+            Self::Unwritable(e.to_string())
+        } else {
+            Self::internal("storage", e)
+        }
     }
 }

@@ -47,7 +47,8 @@ fn require_json(headers: &HeaderMap) -> Result<(), AppError> {
         (status = 409, description = "the instrument is in fault", body = ErrorBody),
         (status = 413, description = "body too large", body = ErrorBody),
         (status = 415, description = "body is not JSON", body = ErrorBody),
-        (status = 429, description = "the queue is full", body = ErrorBody)))]
+        (status = 429, description = "the queue is full", body = ErrorBody),
+        (status = 507, description = "the data directory cannot be written (disk full); nothing was queued", body = ErrorBody)))]
 async fn create(
     AxState(st): AxState<AppState>,
     headers: HeaderMap,

@@ -1,6 +1,12 @@
 //! The task that persists what the executor reports: running, then the result with its
-//! recording (written atomically first), or the failure. A recording that cannot be
-//! written fails the experiment with the reason (RELIABILITY.md 21).
+//! recording (written atomically first), or the failure.
+//!
+//! When the data directory cannot be written (RELIABILITY.md 21): a recording that cannot
+//! be written fails the experiment with the reason, its metrics dropped (nothing that the
+//! data would back is reported), the temporary file removed; a result that the database
+//! cannot take is kept in memory, failed with the reason, and served from there. The
+//! actuator is already at the safe value: recordings are written after the run has ramped
+//! the output down.
 
 use crate::exec::{Executor, ExperimentEvent};
 use crate::store::{files, Store};
@@ -60,6 +66,16 @@ fn persist(store: &Store, ev: ExperimentEvent) {
     }
 }
 
+/// `doc` as failed with `reason`, without the metrics its data would back.
+fn failed(doc: &mut Value, reason: String) {
+    doc["state"] = json!("failed");
+    doc["error"] = json!(reason);
+    doc["metrics"] = json!({});
+    if let Some(o) = doc.as_object_mut() {
+        o.remove("frequency_response");
+    }
+}
+
 fn finish(
     store: &Store,
     id: &str,
@@ -73,10 +89,23 @@ fn finish(
             Ok(()) => name = path.file_name().and_then(|n| n.to_str()).map(String::from),
             Err(e) => {
                 tracing::error!(%id, error = %e, "writing the recording failed");
-                doc["state"] = json!("failed");
-                doc["error"] = json!(format!("writing the recording failed: {e}"));
+                failed(&mut doc, format!("writing the recording failed: {e}"));
             }
         }
     }
-    store.update(id, &doc, name.as_deref())
+    if let Err(e) = store.update(id, &doc, name.as_deref()) {
+        // The database cannot take it: serve it failed from memory, and do not leave a
+        // recording that no result points to.
+        if name.is_some() {
+            let _ = std::fs::remove_file(store.recording_path(id));
+        }
+        let reason = match doc["error"].as_str() {
+            Some(first) => format!("{first}; storing the result failed: {e}"),
+            None => format!("storing the result failed: {e}"),
+        };
+        failed(&mut doc, reason);
+        store.keep_unstored(id, doc);
+        return Err(e);
+    }
+    Ok(())
 }

@@ -75,6 +75,13 @@ pub async fn serve(
     exec: Arc<dyn Executor>,
 ) -> Result<(), ServeError> {
     let token = resolve_token(&cfg)?;
+    // A write beyond a file size limit (RLIMIT_FSIZE) must fail with EFBIG and fail the
+    // experiment (RELIABILITY.md 21), not kill the instrument with SIGXFSZ.
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to SIG_IGN installs no handler code.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let (store, interrupted) = Store::open(&cfg.data_dir)
         .map_err(|e| ServeError::Io(format!("--data-dir {}: {e}", cfg.data_dir.display())))?;
     if interrupted > 0 {

@@ -38,6 +38,16 @@ impl Server {
 
     /// `piezo-lab ARGS --data-dir DIR` with environment `env`.
     pub fn start_args(data_dir: &Path, args: &[&str], env: &[(&str, &str)]) -> Self {
+        Self::start_with(data_dir, args, env, |_| {})
+    }
+
+    /// As [`Server::start_args`], with `configure` applied to the command before it runs.
+    pub fn start_with(
+        data_dir: &Path,
+        args: &[&str],
+        env: &[(&str, &str)],
+        configure: impl FnOnce(&mut Command),
+    ) -> Self {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_piezo-lab"));
         cmd.args(args)
             .arg("--data-dir")
@@ -48,6 +58,7 @@ impl Server {
         for (k, v) in env {
             cmd.env(k, v);
         }
+        configure(&mut cmd);
         let mut child = cmd.spawn().expect("start piezo-lab serve");
         let out = child.stdout.take().unwrap();
         let mut lines = BufReader::new(out).lines();
