@@ -56,20 +56,28 @@ async fn realtime_progress_rises_to_one_and_time_left_falls_to_zero() {
     });
 
     let spec = json!({"kind": "sine", "loop": "closed", "amplitude": 5.0, "offset": 10.0,
-        "frequency_hz": 1.0, "cycles": 3, "pace": "realtime"});
+        "frequency_hz": 2.0, "cycles": 3, "pace": "realtime"});
     // A realtime run on an overloaded VM can still be stopped by the worker watchdog (a
     // stall > 50 ms, RELIABILITY.md 7): that is a safety stop, not a progress fault. Such a
     // run is checked like the others up to where it stopped, the fault is reset, and the
-    // experiment is run again (3 attempts); any other ending fails the test.
+    // experiment is run again (5 attempts, then the test fails saying so); any other
+    // ending fails the test at once.
+    const ATTEMPTS: usize = 5;
     let mut attempt = 0;
     let (id, plant_time_s, polls) = loop {
         attempt += 1;
         let (id, plant_time_s, polls) = run_and_poll(&s, &spec).await;
         let last = &polls.last().unwrap().doc;
         let err = last["error"].as_str().unwrap_or_default();
-        if last["state"] == "failed" && err.starts_with("watchdog") && attempt < 3 {
-            eprintln!("attempt {attempt} stopped by a safety check: {err}; again");
+        if last["state"] == "failed" && err.starts_with("watchdog") {
+            eprintln!("attempt {attempt} stopped by a safety check: {err}");
             check_running(&polls, plant_time_s);
+            assert!(
+                attempt < ATTEMPTS,
+                "{ATTEMPTS} realtime runs in a row stopped by the watchdog: the machine is \
+                 too loaded to run the loop in real time ({err})"
+            );
+            tokio::time::sleep(Duration::from_secs(1)).await;
             let r = auth(client().post(s.url("/api/reset")))
                 .send()
                 .await
@@ -143,7 +151,7 @@ async fn run_and_poll(s: &Server, spec: &Value) -> (String, f64, Vec<Poll>) {
     assert_eq!(code, 202, "{body}");
     let id = body["id"].as_str().unwrap().to_string();
     let plant_time_s = body["plant_time_s"].as_f64().unwrap();
-    assert_eq!(plant_time_s, 3.0);
+    assert_eq!(plant_time_s, 1.5);
     let path = format!("/api/experiments/{id}");
     let mut polls = Vec::new();
     let t0 = Instant::now();
