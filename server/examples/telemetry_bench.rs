@@ -8,11 +8,14 @@
 //!
 //!     cargo build --release -p piezo-lab --example telemetry_bench
 //!     $CARGO_TARGET_DIR/release/examples/telemetry_bench [--rounds 5] [--clients 20] \
-//!         [--seconds 4] [--bin PATH] [--client-cpu 0]
+//!         [--seconds 4] [--bin PATH] [--client-cpu 0] [--overrun-limit N]
 //!
 //! The benchmark's own clients run pinned to `--client-cpu` (default 0; `-1`: not pinned),
 //! away from the worker's CPU (the last one), so that what is measured is the server's cost
-//! of serving them, not this program's JSON parsing on the worker's core. Results are
+//! of serving them, not this program's JSON parsing on the worker's core. A run that the
+//! overrun limit stops (more than 2000 missed deadlines in a second, RELIABILITY.md 6) is
+//! reported as such, the fault reset, and the rounds go on; `--overrun-limit N` passes a
+//! higher limit to `serve` so that runs on a loaded machine complete and can be compared. Results are
 //! printed as a table and as one JSON line (`summary:`).
 
 use futures_util::StreamExt;
@@ -34,6 +37,7 @@ struct Args {
     seconds: u32,
     bin: PathBuf,
     client_cpu: i64,
+    overrun_limit: Option<u64>,
 }
 
 fn args() -> Args {
@@ -44,6 +48,7 @@ fn args() -> Args {
         seconds: 4,
         bin: PathBuf::from(target).join("release").join("piezo-lab"),
         client_cpu: 0,
+        overrun_limit: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -54,6 +59,7 @@ fn args() -> Args {
             "--seconds" => a.seconds = v.parse().expect("--seconds S (whole seconds)"),
             "--bin" => a.bin = PathBuf::from(v),
             "--client-cpu" => a.client_cpu = v.parse().expect("--client-cpu N"),
+            "--overrun-limit" => a.overrun_limit = Some(v.parse().expect("--overrun-limit N")),
             _ => panic!("unknown option {k}"),
         }
     }
@@ -76,17 +82,21 @@ impl Drop for Server {
     }
 }
 
-fn start_server(bin: &PathBuf, dir: &std::path::Path) -> Server {
-    let mut child = Command::new(bin)
-        .args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--token",
-            TOKEN,
-            "--data-dir",
-        ])
-        .arg(dir)
+fn start_server(bin: &PathBuf, dir: &std::path::Path, overrun_limit: Option<u64>) -> Server {
+    let mut cmd = Command::new(bin);
+    cmd.args([
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--token",
+        TOKEN,
+        "--data-dir",
+    ])
+    .arg(dir);
+    if let Some(n) = overrun_limit {
+        cmd.args(["--overrun-limit", &n.to_string()]);
+    }
+    let mut child = cmd
         .env_remove("PIEZO_LAB_TOKEN")
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
@@ -383,7 +393,7 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("piezo-telemetry-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("data dir");
-    let server = start_server(&a.bin, &dir);
+    let server = start_server(&a.bin, &dir, a.overrun_limit);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -392,8 +402,14 @@ fn main() {
     let started = chrono::Utc::now();
     println!(
         "telemetry_bench: {} rounds × (0 clients, {} clients), {} s realtime closed-loop sine each; \
-         clients on CPU {}; load average at start {}; {}",
-        a.rounds, a.clients, a.seconds, a.client_cpu, loadavg(), started.to_rfc3339()
+         clients on CPU {}; overrun limit {}; load average at start {}; {}",
+        a.rounds,
+        a.clients,
+        a.seconds,
+        a.client_cpu,
+        a.overrun_limit.map_or("default".into(), |n| n.to_string()),
+        loadavg(),
+        started.to_rfc3339()
     );
     println!(
         "{:>5} {:>7} {:>7} {:>8} {:>9} {:>9} {:>7} {:>7} {:>22} {:>6} {:>6} {:>5}",
@@ -457,7 +473,7 @@ fn main() {
     let many: Vec<&Round> = rounds.iter().filter(|r| r.clients > 0).collect();
     let s = json!({
         "started": started.to_rfc3339(), "load_average_end": loadavg(),
-        "seconds_per_round": a.seconds, "clients": a.clients,
+        "seconds_per_round": a.seconds, "clients": a.clients, "overrun_limit": a.overrun_limit,
         "no_clients": summary(&none), "with_clients": summary(&many),
     });
     println!("summary: {s}");

@@ -18,6 +18,7 @@
 //! - it fails the real write path (`write(2)` in the atomic file writer), not a mock. The
 //!   kernel also sends SIGXFSZ, whose default action kills the process: the server must
 //!   ignore it (it does, in `serve`), and this test would see the process die if not.
+//!
 //! EFBIG is not ENOSPC, but both are a failing `write(2)` on the same code path; a full
 //! database (SQLITE_FULL) is covered by the store's unit test with `max_page_count`.
 
