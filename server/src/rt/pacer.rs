@@ -170,14 +170,18 @@ mod tests {
     fn skips_missed_deadlines_without_catching_up() {
         let mut p = Pacer::new(Policy::Spin, 10_000.0, DEFAULT_SPIN);
         p.wait();
+        // The first wait may itself have missed some, if this thread was descheduled.
+        let before = p.missed;
         std::thread::sleep(Duration::from_millis(2));
+        let asked = now_ns();
         let w = p.wait();
-        // 2 ms late at 100 µs periods: about 20 deadlines skipped, and the next one is
-        // in the future (no burst).
+        // At least 2 ms late at 100 µs periods: at least ~20 deadlines skipped; the tick
+        // runs for the latest deadline passed, and the next one lies after the moment the
+        // wait was asked for (no burst of catch-up ticks).
         assert!(w.missed >= 15, "{w:?}");
         assert!(w.lateness_ns < p.period_ns(), "{w:?}");
-        assert!(p.next_ns > now_ns());
-        assert_eq!(p.missed, w.missed);
+        assert!(p.next_ns > asked);
+        assert_eq!(p.missed - before, w.missed);
     }
 
     #[test]
