@@ -135,10 +135,14 @@ impl Tracker {
                     tr.progress = status.progress.clamp(tr.progress, 1.0);
                     progress = tr.progress;
                 }
+                // Ended only once its `Finished`/`Ended` event is in (with the run's final
+                // progress): between the worker letting go and that event, progress and
+                // time left stay as the last tick count had them, so that they never
+                // disagree (time left 0 at progress 0.986 was seen in CI).
                 let live = Live {
                     progress: tr.progress,
                     elapsed_s: tr.started.elapsed().as_secs_f64(),
-                    ended: !on_worker,
+                    ended: tr.ended,
                 };
                 (tr.id.clone(), live)
             })
