@@ -166,22 +166,6 @@ impl ZohModal {
         y
     }
 
-    /// The output of the next `hold(u)` split as `free + direct · u`: `free` from the
-    /// current state alone (`Σ r·(x + m·x)`), `direct = d + Σ r·b` a constant. Lets a loop
-    /// that needs the output early take one multiply-add after u is known (see
-    /// `Filter::split`); equal to `hold`'s output up to rounding.
-    #[inline]
-    pub fn split(&self) -> (f64, f64) {
-        let mut free = 0.0;
-        for q in &self.reals {
-            free += q.r * (q.x + q.m * q.x);
-        }
-        for q in &self.pairs {
-            free += 2.0 * (q.r * (q.x + q.m * q.x)).re;
-        }
-        (free, self.direct)
-    }
-
     /// The modes: the direct term d, then `(m, b, r)` per real mode and per complex pair
     /// (one of each pair; its conjugate is implied), with `x ← x + m·x + b·u` and
     /// `y = d·u + Σ r·x` (pairs: `2·Re(r·x)`).
